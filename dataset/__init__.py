@@ -1,0 +1,1 @@
+"""Campaign files (HDF5, NeXus-flavoured), the calibration plan, import/export."""
