@@ -1,0 +1,281 @@
+"""Design the wall of a straight tube so that it bends into a target curve under the rig's load.
+
+Two methods:
+
+``paper``
+    The paper's section 5.2 on a tube: sample the target centerline, take the local bending metric
+    M_i = phi_i / (|s_{i-1} - s_i| + |s_i - s_{i+1}|) (Eq. 13-14, phi_i the change of the angle between the
+    neighbouring tangents from the straight rest pose), and t_i = t(D, M_i) from the thickness model.  The
+    model's M was measured as phi / s of uniform tubes under a tip load, i.e. their *mean* curvature, while
+    the moment along a tip-loaded tube falls linearly to zero at the tip; the paper's local method ignores
+    that, which is why it misses targets.
+``load-aware``
+    Uses the known load case: under a vertical tip force F the bending moment along the target shape is
+    m(s) = F (x_tip - x(s)), so the stiffness the target needs is EI(s) = m(s) / kappa(s), kappa the target
+    curvature; with the calibrated material (the model's effective modulus E(D, t)) the wall follows
+    point by point from E(D, t) I(D, t) = EI(s).  Near the tip both m and kappa vanish and the target no
+    longer determines the wall; there the last determined value is held (and said).
+
+Both report where the target asks for more than the printable range allows (stiffer than the thickest
+wall, softer than the thinnest) and by how much, instead of clipping silently; the predicted curve of the
+design as printable (walls clipped into range) comes from the varying-section elastica.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+import numpy as np
+
+from design.curves import fit_curve, y_deviation_mm
+from mechanics import second_moment_mm4, shape_varying_section
+
+Method = Literal["paper", "load-aware"]
+
+
+class DesignModel(Protocol):
+    """What tube design needs of a thickness model (``design.models.ThicknessModel`` satisfies it)."""
+
+    force_n: float
+    free_length_mm: float
+    method: str
+
+    def thickness_mm(self, diameter_mm, metric_per_mm): ...
+
+    def metric_per_mm(self, diameter_mm, thickness_mm): ...
+
+    def thickness_bounds_mm(self, diameter_mm): ...
+
+    def effective_modulus_mpa(self, diameter_mm, thickness_mm): ...
+
+
+@dataclass(frozen=True)
+class Shortfall:
+    """A stretch of the tube where the target asks for a wall outside the printable range.
+
+    Attributes
+    ----------
+    kind : "too-stiff" or "too-soft"
+        Stiffer than the thickest printable wall, or softer than the thinnest.
+    s_start_mm, s_end_mm : float, mm
+        Where, along the free length from the clamp.
+    worst_ratio : float
+        Asked over available stiffness (too-stiff: > 1) or available over asked (too-soft: > 1), at worst.
+    """
+
+    kind: str
+    s_start_mm: float
+    s_end_mm: float
+    worst_ratio: float
+
+    def describe(self) -> str:
+        what = "stiffer than the thickest printable wall" if self.kind == "too-stiff" else \
+            "softer than the thinnest printable wall"
+        return (f"s = {self.s_start_mm:.1f}-{self.s_end_mm:.1f} mm: the target needs a tube {what} "
+                f"(by a factor {self.worst_ratio:.2f} at worst)")
+
+
+@dataclass(frozen=True)
+class TubeDesign:
+    """A designed tube: the wall along the free length, the prediction and the reachability report.
+
+    Attributes
+    ----------
+    method : str
+    diameter_mm, length_mm, clamp_mm, free_length_mm, force_n : float
+    s_mm : (K,) float, mm
+        Stations along the free length from the clamp point.
+    thickness_mm : (K,) float, mm
+        Designed wall (inside the printable range).
+    wanted_thickness_mm : (K,) float, mm
+        The wall the method asked for before clipping (NaN where no wall can give it).
+    target_mm : (N, 2) float, mm
+        The target centerline as given.
+    predicted_mm : (K, 2) float, mm
+        The centerline the printed design takes under the load (varying-section elastica).
+    predicted_max_deviation_pct : float, %
+        max |y_predicted - y_target| over the free length, in % of the free length.
+    shortfalls : list of Shortfall
+    notes : list of str
+    """
+
+    method: str
+    diameter_mm: float
+    length_mm: float
+    clamp_mm: float
+    free_length_mm: float
+    force_n: float
+    s_mm: np.ndarray
+    thickness_mm: np.ndarray
+    wanted_thickness_mm: np.ndarray
+    target_mm: np.ndarray
+    predicted_mm: np.ndarray
+    predicted_max_deviation_pct: float
+    shortfalls: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
+
+    def thickness_along_part(self, x_mm):
+        """Wall (mm) at positions x along the whole printed part (x = 0 the clamped end).
+
+        Inside the vise the wall of the clamp point is kept (that part does not bend).
+        """
+        return np.interp(np.asarray(x_mm, dtype=float) - self.clamp_mm, self.s_mm, self.thickness_mm)
+
+    def to_json_dict(self) -> dict:
+        return {
+            "schema_version": 1,
+            "method": self.method,
+            "diameter_mm": self.diameter_mm,
+            "length_mm": self.length_mm,
+            "clamp_mm": self.clamp_mm,
+            "free_length_mm": self.free_length_mm,
+            "load_case": {"force_n": self.force_n, "free_length_mm": self.free_length_mm,
+                          "kind": "vertical tip force on a frictionless platform"},
+            "target_curve_mm": self.target_mm.tolist(),
+            "s_mm": self.s_mm.tolist(),
+            "thickness_mm": self.thickness_mm.tolist(),
+            "wanted_thickness_mm": [None if not np.isfinite(v) else float(v) for v in self.wanted_thickness_mm],
+            "predicted_curve_mm": self.predicted_mm.tolist(),
+            "predicted_max_deviation_pct": self.predicted_max_deviation_pct,
+            "reachable": not self.shortfalls,
+            "shortfalls": [dict(vars(s), message=s.describe()) for s in self.shortfalls],
+            "notes": list(self.notes),
+        }
+
+
+def _runs(mask):
+    """(start, stop) index pairs of the True runs of a boolean array."""
+    idx = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(int), [0]])))
+    return list(zip(idx[::2], idx[1::2]))
+
+
+def _stiffness(model: DesignModel, diameter_mm: float, t):
+    t = np.asarray(t, dtype=float)
+    return model.effective_modulus_mpa(np.full_like(t, diameter_mm), t) * second_moment_mm4(diameter_mm, t)
+
+
+def _solve_wall(model: DesignModel, diameter_mm: float, ei_wanted, lo: float, hi: float):
+    """Bisection for t in [lo, hi] with E(D, t) I(D, t) = EI wanted (stiffness grows with the wall)."""
+    a = np.full_like(ei_wanted, lo)
+    b = np.full_like(ei_wanted, hi)
+    for _ in range(50):
+        mid = (a + b) / 2
+        below = _stiffness(model, diameter_mm, mid) < ei_wanted
+        a = np.where(below, mid, a)
+        b = np.where(below, b, mid)
+    return (a + b) / 2
+
+
+def design_tube(
+    model: DesignModel,
+    target_mm,
+    *,
+    diameter_mm: float,
+    length_mm: float = 100.0,
+    method: Method = "load-aware",
+    n_stations: int = 91,
+    paper_samples: int = 30,
+    length_tolerance: float = 0.02,
+) -> TubeDesign:
+    """Design the wall t(s) of a straight tube for a target centerline under the model's load case.
+
+    Parameters
+    ----------
+    model : DesignModel
+        Thickness model of the material (gives the load case: force and free length).
+    target_mm : (N, 2) float, mm
+        Target centerline under the load, clamp to tip, in the clamp frame.
+    diameter_mm : float, mm
+        Outer diameter of the tube.
+    length_mm : float, mm
+        Printed length (the clamp grips ``length_mm - model.free_length_mm``).
+    method : "paper" or "load-aware"
+    n_stations : int
+        Stations of the designed wall along the free length.
+    paper_samples : int
+        Skeleton samples for the paper's discrete metric (Eq. 13-14).
+    length_tolerance : float
+        Allowed relative mismatch of the target's arc length and the free length.
+
+    Returns
+    -------
+    TubeDesign
+    """
+    target = np.asarray(target_mm, dtype=float)
+    curve = fit_curve(target)
+    free = float(model.free_length_mm)
+    if abs(curve.length_mm - free) > length_tolerance * free:
+        raise ValueError(
+            f"the target curve is {curve.length_mm:.1f} mm long but the tube's free length under the model's "
+            f"load case is {free:.1f} mm: give a target of that arc length (clamp to tip)"
+        )
+    if free >= length_mm:
+        raise ValueError(f"free length {free} mm must be shorter than the tube ({length_mm} mm)")
+    force = float(model.force_n)
+    lo, hi = (float(v) for v in np.broadcast_arrays(*model.thickness_bounds_mm(diameter_mm)))
+    s = np.linspace(0.0, free, n_stations)
+    notes: list[str] = []
+    shortfalls: list[Shortfall] = []
+
+    if method == "load-aware":
+        xy = curve.xy_mm(s)
+        moment = force * (xy[-1, 0] - xy[:, 0])  # N mm, along the target shape
+        kappa = curve.curvature_per_mm(s)
+        determined = moment > 0.03 * moment.max()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ei_wanted = np.where(kappa > 0, moment / kappa, np.inf)
+        ei_lo, ei_hi = _stiffness(model, diameter_mm, [lo, hi])
+        wanted = _solve_wall(model, diameter_mm, np.clip(ei_wanted, ei_lo, ei_hi), lo, hi)
+        wanted = np.where((ei_wanted > ei_hi * 1.0001) | (ei_wanted < ei_lo * 0.9999), np.nan, wanted)
+        with np.errstate(divide="ignore"):
+            soft_ratio = ei_lo / ei_wanted
+        for kind, bad, ratio in (
+            ("too-stiff", determined & (ei_wanted > ei_hi * 1.01), ei_wanted / ei_hi),
+            ("too-soft", determined & (ei_wanted < ei_lo * 0.99), soft_ratio),
+        ):
+            for a, b in _runs(bad):
+                worst = float(np.max(ratio[a:b]))
+                shortfalls.append(Shortfall(kind, float(s[a]), float(s[b - 1]), worst))
+        thickness = np.clip(_solve_wall(model, diameter_mm, np.clip(ei_wanted, ei_lo, ei_hi), lo, hi), lo, hi)
+        last = np.flatnonzero(determined)[-1]
+        if last < len(s) - 1:
+            thickness[last + 1:] = thickness[last]
+            notes.append(
+                f"beyond s = {s[last]:.1f} mm the bending moment is under 3 % of its maximum and the target "
+                f"does not determine the wall; the wall there is held at {thickness[last]:.2f} mm"
+            )
+    elif method == "paper":
+        ss = np.linspace(0.0, free, paper_samples)
+        pts = curve.xy_mm(ss)
+        tangent = np.gradient(pts, ss, axis=0)
+        ang = np.arctan2(tangent[:, 1], tangent[:, 0])
+        i = np.arange(1, paper_samples - 1)
+        phi = np.abs(ang[i + 1] - ang[i - 1])  # the rest pose is straight: its angles are all 0
+        local = np.linalg.norm(pts[i - 1] - pts[i], axis=1) + np.linalg.norm(pts[i] - pts[i + 1], axis=1)
+        metric = np.concatenate([[phi[0] / local[0]], phi / local, [phi[-1] / local[-1]]])
+        m_soft, m_stiff = model.metric_per_mm(np.full(2, diameter_mm), np.array([lo, hi]))
+        t_samples = model.thickness_mm(np.full_like(metric, diameter_mm), metric)
+        wanted_s = np.where((metric > m_soft * 1.0001) | (metric < m_stiff * 0.9999), np.nan, t_samples)
+        for kind, bad, ratio in (
+            ("too-stiff", metric < m_stiff * 0.99, m_stiff / np.maximum(metric, 1e-12)),
+            ("too-soft", metric > m_soft * 1.01, metric / m_soft),
+        ):
+            for a, b in _runs(bad):
+                shortfalls.append(Shortfall(kind, float(ss[a]), float(ss[b - 1]), float(np.max(ratio[a:b]))))
+        thickness = np.clip(np.interp(s, ss, t_samples), lo, hi)
+        wanted = np.interp(s, ss, wanted_s)
+    else:
+        raise ValueError(f"unknown design method {method!r}: use 'paper' or 'load-aware'")
+
+    ei = _stiffness(model, diameter_mm, thickness)
+    shape = shape_varying_section((s, ei), length_mm=free, force_n=force, n_points=n_stations)
+    predicted = shape.points_mm()
+    _, dy = y_deviation_mm(predicted, target)
+    return TubeDesign(
+        method=method, diameter_mm=float(diameter_mm), length_mm=float(length_mm),
+        clamp_mm=float(length_mm - free), free_length_mm=free, force_n=force, s_mm=s,
+        thickness_mm=thickness, wanted_thickness_mm=wanted, target_mm=target, predicted_mm=predicted,
+        predicted_max_deviation_pct=float(np.max(np.abs(dy)) / free * 100.0),
+        shortfalls=shortfalls, notes=notes,
+    )
