@@ -23,6 +23,7 @@ design as printable (walls clipped into range) comes from the varying-section el
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -255,7 +256,11 @@ def design_tube(
         local = np.linalg.norm(pts[i - 1] - pts[i], axis=1) + np.linalg.norm(pts[i] - pts[i + 1], axis=1)
         metric = np.concatenate([[phi[0] / local[0]], phi / local, [phi[-1] / local[-1]]])
         m_soft, m_stiff = model.metric_per_mm(np.full(2, diameter_mm), np.array([lo, hi]))
-        t_samples = model.thickness_mm(np.full_like(metric, diameter_mm), metric)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            t_samples = model.thickness_mm(np.full_like(metric, diameter_mm), metric)
+        # the model's extrapolation warnings become notes: the shortfalls below say where and by how much
+        notes.extend(f"thickness model: {w.message}" for w in caught)
         wanted_s = np.where((metric > m_soft * 1.0001) | (metric < m_stiff * 0.9999), np.nan, t_samples)
         for kind, bad, ratio in (
             ("too-stiff", metric < m_stiff * 0.99, m_stiff / np.maximum(metric, 1e-12)),

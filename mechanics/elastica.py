@@ -27,11 +27,28 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import ellipeinc, ellipj, ellipkinc
+from scipy.special import ellipj, elliprd, elliprf
 
 #: Largest tip angle the closed form is evaluated at (rad); beyond, the tip would turn past vertical.
 PHI_MAX = np.deg2rad(89.5)
 _PHI_SMALL = 1e-7  # below this, Euler-Bernoulli is exact to double precision
+
+
+def ellipkinc(psi, m):
+    """Incomplete elliptic integral of the first kind F(psi | m), 0 <= psi <= pi/2, by Carlson's R_F.
+
+    scipy's ``ellipeinc`` (1.17) returns wrong values at some arguments (ellipeinc(1.25367, 0.75) = 1.1207,
+    the integral is 1.0450); Carlson's symmetric forms are evaluated here for both kinds instead.
+    """
+    s, c = np.sin(psi), np.cos(psi)
+    return s * elliprf(c * c, 1.0 - m * s * s, 1.0)
+
+
+def ellipeinc(psi, m):
+    """Incomplete elliptic integral of the second kind E(psi | m), 0 <= psi <= pi/2 (Carlson's R_F, R_D)."""
+    s, c = np.sin(psi), np.cos(psi)
+    q = 1.0 - m * s * s
+    return s * elliprf(c * c, q, 1.0) - m / 3.0 * s**3 * elliprd(c * c, q, 1.0)
 
 
 def _closed_form(phi):

@@ -53,7 +53,7 @@ def test_inversions_round_trip_vectorized():
     d = m.deflection_for_force(f, length_mm=80, ei_nmm2=ei)
     back = m.force_for_deflection(d, length_mm=80, ei_nmm2=ei)
     big = alpha > 1e-4  # below, y ~ alpha/3 is computed from a difference of elliptic integrals: ~1e-6 relative
-    np.testing.assert_allclose(back[big], f[big], rtol=1e-9)
+    np.testing.assert_allclose(back[big], f[big], rtol=1e-8)
     np.testing.assert_allclose(back, f, rtol=1e-5)
     assert m.force_for_deflection(-1.0, length_mm=80, ei_nmm2=ei) == 0.0
 
@@ -141,3 +141,17 @@ def test_tube_free_part():
     assert f.second_moment_at(45) == pytest.approx(m.second_moment_mm4(10, 2))
     with pytest.raises(ValueError):
         m.Tube(100, np.array([0, 50.0]), np.ones(2), np.ones(2))
+
+
+@pytest.mark.parametrize("tip_deg", [5.0, 30.0, 55.0, 75.0])
+def test_whole_shape_matches_the_ode_at_every_sample(tip_deg):
+    """Every sample, not just the tip: scipy 1.17's ellipeinc is wrong at some arguments (e.g. a 30 degree tip
+    sampled at 801 points hit ellipeinc(1.25367, 0.75) = 1.1207 instead of 1.0450)."""
+    alpha = float(m.alpha_for_tip_angle(np.deg2rad(tip_deg)))
+    sh = m.shape_for_force(alpha, length_mm=1.0, ei_nmm2=1.0, n_points=801)
+    sol = solve_ivp(lambda s, z: [np.cos(z[2]), np.sin(z[2]), z[3], -alpha * np.cos(z[2])], (0, 1),
+                    [0, 0, 0, np.sqrt(2 * alpha * np.sin(np.deg2rad(tip_deg)))], rtol=1e-11, atol=1e-12,
+                    t_eval=sh.s_mm, method="DOP853")
+    np.testing.assert_allclose(sh.x_mm, sol.y[0], atol=1e-8)
+    np.testing.assert_allclose(sh.y_mm, sol.y[1], atol=1e-8)
+    np.testing.assert_allclose(sh.theta_rad, sol.y[2], atol=1e-8)

@@ -1,0 +1,50 @@
+"""The demo's designed-tube table over several seeds: max deviation (% of the length) per tube and method.
+
+The baseline is the paper's local design method, run in the same closed loop beside the load-aware one;
+the ratio column is paper / load-aware max deviation.  Usage:
+
+    .venv/bin/python benchmarks/closed_loop.py [--seeds 1 2 3] [--grid 256] [--out /tmp/bendlab-closed-loop]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bendlab.demo import run_demo
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    ap.add_argument("--grid", type=int, default=256)
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args()
+    base = args.out or Path(tempfile.mkdtemp(prefix="bendlab-closed-loop-"))
+    table: dict[tuple[str, str], list[float]] = {}
+    walls = []
+    for seed in args.seeds:
+        t0 = time.monotonic()
+        res = run_demo(base / f"seed{seed}", seed=seed, grid=args.grid, quiet=True)
+        walls.append(time.monotonic() - t0)
+        for row in res["tubes"]:
+            v = row["max_deviation_pct"]
+            table.setdefault((row["target"], row["method"]), []).append(np.nan if v is None else v)
+        print(f"seed {seed}: model {res['model']['method']}, {res['timings_s']['total_s']:.0f} s", flush=True)
+    names = sorted({k[0] for k in table})
+    print()
+    print(f"{'target':>12} | {'paper max dev % (mean, worst)':>30} | {'load-aware max dev % (mean, worst)':>36} | paper/load-aware")
+    for n in names:
+        p = np.array(table.get((n, "paper"), [np.nan]))
+        a = np.array(table.get((n, "load-aware"), [np.nan]))
+        print(f"{n:>12} | {np.nanmean(p):14.2f} {np.nanmax(p):14.2f} | {np.nanmean(a):17.2f} {np.nanmax(a):17.2f} | "
+              f"{np.nanmean(p) / np.nanmean(a):6.1f}x")
+    print(f"\nseeds {args.seeds}; demo wall time per seed: mean {np.mean(walls):.0f} s, max {np.max(walls):.0f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,127 @@
+"""The closed loop of the paper's Fig. 8, composed from the packages: design a tube, hollow it, load the
+hollowed part (its real cross-sections) into the simulated rig, bend-test and photograph it, verify."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+import mechanics
+
+
+def load_target(path) -> np.ndarray:
+    """Read a target curve file: ``{"points_mm": [[x, y], ...]}`` (or a bare list), clamp to tip, mm."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"{p}: target curve file not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{p}: not a JSON target curve ({exc})") from None
+    pts = data.get("points_mm") if isinstance(data, dict) else data
+    try:
+        arr = np.asarray(pts, dtype=float)
+    except (TypeError, ValueError):
+        arr = np.empty(0)
+    if arr.ndim != 2 or arr.shape[1] != 2 or len(arr) < 4:
+        raise ValueError(f"{p}: expected 'points_mm': a list of at least 4 [x, y] pairs in mm, clamp to tip")
+    return arr
+
+
+def save_target(path, points_mm, *, note: str = "") -> None:
+    """Write a target curve file (the format :func:`load_target` reads)."""
+    Path(path).write_text(json.dumps({"points_mm": np.asarray(points_mm).tolist(), "units": "mm",
+                                      "frame": "clamp: x along the clamped direction, y toward the deflection",
+                                      "note": note}, indent=1))
+
+
+def hollow_design(design, *, grid: int = 256, n_around: int = 96):
+    """Hollow a straight rod (along +z, clamped end at z = 0) to the designed wall.
+
+    Returns (hollowed trimesh, hollowing report dict).
+    """
+    from design.hollow import capped_cylinder, hollow
+
+    # rings every 1 mm: the thickness field is interpolated between vertices
+    rings = int(np.ceil(design.length_mm)) + 1
+    rod = capped_cylinder(diameter_mm=design.diameter_mm, length_mm=design.length_mm, rings=rings, segments=n_around)
+    wall = design.thickness_along_part(rod.vertices[:, 2])
+    result = hollow(rod, wall, grid=grid)
+    return result.mesh, result.report
+
+
+def tube_from_part(mesh, *, length_mm: float, step_mm: float = 1.0) -> mechanics.Tube:
+    """The physics of a printed straight part, from its own cross-sections (not from the intended wall).
+
+    Stations every ``step_mm`` along +z (the part as :func:`hollow_design` makes it, clamped end at z = 0),
+    from the mesh's material cross-sections (outer minus inner loops).
+    The first and last half step are taken from the nearest interior station (a section exactly on an end
+    cap is degenerate).
+    """
+    from design.sections import section_profile
+
+    s = np.arange(step_mm / 2, length_mm, step_mm)
+    d, i = section_profile(mesh, origin=np.zeros(3), direction=np.array([0.0, 0.0, 1.0]), s_mm=s)
+    d, i = np.asarray(d, dtype=float), np.asarray(i, dtype=float)
+    ok = np.isfinite(d) & np.isfinite(i) & (i > 0)
+    if ok.sum() < 2:
+        raise ValueError("the part has no usable cross-sections along +z: is it a straight tube along z?")
+    s, d, i = s[ok], d[ok], i[ok]
+    s = np.concatenate([[0.0], s, [length_mm]])
+    d = np.concatenate([[d[0]], d, [d[-1]]])
+    i = np.concatenate([[i[0]], i, [i[-1]]])
+    return mechanics.Tube(float(length_mm), s, d, i)
+
+
+def demo_targets(*, free_length_mm: float = 90.0, force_n: float = 0.373, diameter_mm: float = 10.0) -> dict:
+    """Three target bends for the demo, each the shape of a wall profile under the load case.
+
+    They are drawn as physics shapes (of a nominal 12 MPa material) so that they are reachable, and they
+    differ in where the tube should be soft: a taper (soft at the clamp), a hinge in the middle and a soft
+    tip.  The learned model of the real material then has to find the walls.
+    """
+    s = np.linspace(0.0, free_length_mm, 181)
+    walls = {
+        "taper": 1.2 + 1.3 * s / free_length_mm,
+        "mid-hinge": 2.6 - 1.4 * np.exp(-(((s - 0.5 * free_length_mm) / (0.15 * free_length_mm)) ** 2)),
+        "soft-tip": 2.4 - 1.2 / (1 + np.exp(-(s - 0.6 * free_length_mm) / 4.0)),
+    }
+    out = {}
+    for name, wall in walls.items():
+        ei = 12.0 * mechanics.second_moment_mm4(diameter_mm, wall)
+        shape = mechanics.shape_varying_section((s, ei), length_mm=free_length_mm, force_n=force_n, n_points=91)
+        out[name] = shape.points_mm()
+    return out
+
+
+def verify_design(design_doc: dict, measurement, *, tolerance_pct: float = 1.5, report=None):
+    """Verify a vision measurement against a design.json document; optionally write the Fig. 8 plot."""
+    from design.verify import plot_verification, verify_centerline
+
+    designed = np.asarray(design_doc["target_curve_mm"], dtype=float)
+    ver = verify_centerline(
+        measurement.centerline_mm, designed, free_length_mm=float(design_doc["free_length_mm"]),
+        diameter_mm=float(design_doc["diameter_mm"]), measured_diameter_mm=float(measurement.diameter_mm),
+        tolerance_pct=tolerance_pct,
+    )
+    if report is not None:
+        plot_verification(report, designed_mm=designed, measured_mm=measurement.centerline_mm, verification=ver,
+                          title=str(design_doc.get("method", "")))
+    return ver
+
+
+def measure_file(photo, *, calibration=None, mm_per_px=None, clamp: str = "left"):
+    """Read a photo file and measure it with vision; raises ValueError (VisionError) with the reason."""
+    import vision
+
+    if calibration is None and mm_per_px is None:
+        raise ValueError("give the scale: --calibration cal.json (from camera calibrate) or --mm-per-px S")
+    cal = None
+    if calibration is not None:
+        from vision.calibration import load_calibration
+
+        cal = load_calibration(calibration)
+    image = vision.read_image(photo)
+    return vision.measure_photo(image, mm_per_px=mm_per_px, calibration=cal, clamp=clamp)

@@ -1,0 +1,335 @@
+"""``bendlab campaign plan|run``, ``bendlab dataset show|check|export|import`` and ``bendlab serve``.
+
+Exit codes: 0 done; 1 the job ran and did not fully succeed (check found problems; a campaign stopped or
+left samples without an ok test); 2 bad input; 3 a device did not answer.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from bendlab.commands.common import EXIT_BAD_INPUT, EXIT_DEVICE, EXIT_FAILED, fail, print_json
+
+campaign_app = typer.Typer(help="Plan and run calibration campaigns (bend tests of a set of tubes).",
+                           no_args_is_help=True)
+dataset_app = typer.Typer(help="Inspect, check, export and import campaign files.", no_args_is_help=True)
+
+
+def _pair(text: str, what: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(x) for x in text.split(","))
+    except ValueError:
+        fail(f"{what} {text!r}: give two numbers in mm, LO,HI (for example 6,14)")
+    if not lo < hi:
+        fail(f"{what} {text!r}: LO must be below HI")
+    return lo, hi
+
+
+@campaign_app.command("plan")
+def plan_cmd(
+    material: str = typer.Option(..., "--material", help="Material label (for example tpu-a)."),
+    out: Path = typer.Option(..., "--out", help="Plan CSV to write."),
+    seed: int = typer.Option(1, "--seed", help="Seed of the random part."),
+    grid: str = typer.Option("5x5", "--grid", help="Grid part: N_DxN_t (diameters x walls per diameter)."),
+    n_random: int = typer.Option(20, "--random", help="Number of random tubes."),
+    d_range: str = typer.Option("6,14", "--d-range", help="Outer diameter range, mm: LO,HI."),
+    t_range: str = typer.Option("1,6", "--t-range", help="Wall thickness range, mm: LO,HI."),
+    min_bore_mm: float = typer.Option(2.0, "--min-bore", help="Smallest bore diameter D - 2t, mm."),
+    length_mm: float = typer.Option(100.0, "--length", help="Tube length, mm."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing plan file."),
+    as_json: bool = typer.Option(False, "--json", help="Print the plan as JSON."),
+):
+    """Write the calibration plan: a boundary-fitted grid over the feasible D x t region plus seeded random tubes."""
+    from dataclasses import asdict
+
+    from dataset import make_plan, write_plan_csv
+
+    try:
+        n_d, n_t = (int(x) for x in grid.lower().split("x"))
+    except ValueError:
+        fail(f"--grid {grid!r}: give N_DxN_t, for example 5x5")
+    if out.exists() and not force:
+        fail(f"{out} exists; pass --force to overwrite it (a technician may have edited it)")
+    try:
+        plan = make_plan(material=material, seed=seed, grid=(n_d, n_t), n_random=n_random,
+                         d_range_mm=_pair(d_range, "--d-range"), t_range_mm=_pair(t_range, "--t-range"),
+                         min_bore_mm=min_bore_mm, length_mm=length_mm)
+    except ValueError as exc:
+        fail(str(exc))
+    write_plan_csv(out, plan)
+    if as_json:
+        print_json({"path": str(out), "samples": [asdict(s) for s in plan]})
+    else:
+        typer.echo(f"wrote {out}: {len(plan)} tubes ({n_d * n_t} on the grid, {n_random} random, seed {seed})")
+
+
+class _RichReporter:
+    """The campaign's progress bar (sample, count, ETA, live phase, last result) and one line per test."""
+
+    def __init__(self, console):
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self.console = console
+        self.progress = Progress(TextColumn("[bold]{task.fields[sample]}"), BarColumn(bar_width=16),
+                                 MofNCompleteColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                                 TextColumn("{task.fields[phase]}"), TextColumn("[dim]last {task.fields[last]}"),
+                                 console=console)
+        self.task = None
+
+    def started(self, *, total: int, done: int) -> None:
+        self.progress.start()
+        self.task = self.progress.add_task("campaign", total=total, completed=done, sample="-", phase="",
+                                           last="-")
+        if done:
+            self.console.print(f"resuming: {done} of {total} samples already done")
+
+    def sample_started(self, sample, attempt: int) -> None:
+        self.progress.update(self.task, sample=sample.sample_id + (f".{attempt}" if attempt > 1 else ""))
+
+    def phase(self, phase: str, force_n: float, position_mm: float) -> None:
+        self.progress.update(self.task, phase=f"{phase[:8]} {force_n:.3f} N")
+
+    def sample_finished(self, entry, *, done: bool) -> None:
+        spec = f"D {entry.diameter_mm:g} t {entry.thickness_mm:g} mm"
+        if entry.status == "ok":
+            last = f"{entry.sample_id} M={entry.metric_per_mm:.5f}"
+            self.console.print(f"{entry.test_id:8s} ok      {spec:18s} M = {entry.metric_per_mm:.6f} 1/mm  "
+                               f"phi = {math.degrees(entry.phi_rad):5.1f} deg  δ = "
+                               f"{entry.deflection_mm:6.2f} mm", highlight=False)
+        else:
+            last = f"{entry.sample_id} {entry.status}"
+            self.console.print(f"[yellow]{entry.test_id:8s} {entry.status:7s}[/yellow] {spec:18s} {entry.reason}",
+                               highlight=False)
+        self.progress.update(self.task, advance=1 if done else 0, last=last, phase="")
+
+    def close(self) -> None:
+        self.progress.stop()
+
+
+@campaign_app.command("run")
+def run_cmd(
+    plan_csv: Path = typer.Argument(..., help="Plan CSV (from `bendlab campaign plan`, maybe edited)."),
+    rig: Path = typer.Option(..., "--rig", help="Rig config (TOML), for example configs/rig-sim.toml."),
+    out: Path = typer.Option(..., "--out", help="Campaign file (.h5); an existing one is resumed."),
+    overrides: List[str] = typer.Option([], "--set", help="Override a rig config key: KEY=VALUE (repeatable)."),
+    on_failure: str = typer.Option("ask", "--on-failure", help="After a failed test: retry, skip or ask."),
+    max_attempts: int = typer.Option(3, "--max-attempts", help="Tests per sample before it is left failed."),
+    operator: str = typer.Option("", "--operator", help="Who runs the campaign (default: the login name)."),
+    printer: str = typer.Option("", "--printer", help="Printer the tubes came from."),
+    min_bore_mm: float = typer.Option(0.0, "--min-bore", help="Refuse plan rows with a bore under this, mm."),
+    slope_check: bool = typer.Option(True, "--slope-check/--no-slope-check",
+                                     help="Fail a test whose photo slope disagrees with the vise deflection."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+):
+    """Run (or resume) a campaign: each planned tube is bend-tested, photographed, measured and stored.
+
+    Ctrl-C once: the test in flight is aborted (the vise retracts), stored as interrupted, and the run ends;
+    run the same command again to resume.  Ctrl-C twice: stop at once (the test in flight is lost and redone).
+    """
+    import getpass
+
+    from rich.console import Console
+
+    from confkit import ConfigError
+    from dataset import CampaignError, CsvError, read_plan_csv
+
+    if on_failure not in ("retry", "skip", "ask"):
+        fail(f"--on-failure {on_failure!r}: use retry, skip or ask")
+    if on_failure == "ask" and not sys.stdin.isatty():
+        fail("--on-failure ask needs a terminal; pass --on-failure retry or --on-failure skip")
+    if max_attempts < 1:
+        fail("--max-attempts must be >= 1")
+    try:
+        plan = read_plan_csv(plan_csv, min_bore_mm=min_bore_mm)
+    except CsvError as exc:
+        fail(str(exc))
+    from rig.config import load_rig_config
+
+    try:
+        config = load_rig_config(rig, overrides)
+    except ConfigError as exc:
+        fail(str(exc))
+    from bendlab.campaign import run_campaign
+    from rig.session import RigConnectError
+
+    console = Console(stderr=True)
+    reporter = _RichReporter(console)
+    stop = threading.Event()
+
+    def on_sigint(signum, frame):
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+        console.print("[yellow]stopping: aborting the test in flight (Ctrl-C again to quit at once)[/yellow]")
+
+    def ask(sample, entry):
+        reporter.progress.stop()
+        answer = typer.prompt(f"{entry.test_id} {entry.status}: {entry.reason}\nretry, skip or stop?",
+                              default="retry")
+        reporter.progress.start()
+        return answer if answer in ("retry", "skip", "stop") else "stop"
+
+    def insert(sample):
+        reporter.progress.stop()
+        typer.prompt(f"insert {sample.sample_id} (D {sample.diameter_mm:g} mm, t {sample.thickness_mm:g} mm, "
+                     f"{sample.length_mm:g} mm long) and press Enter", default="", show_default=False)
+        reporter.progress.start()
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        summary = run_campaign(plan, rig_config=config, out=out, on_failure=on_failure, max_attempts=max_attempts,
+                               operator=operator or getpass.getuser(), printer=printer, stop=stop,
+                               reporter=reporter, ask=ask, insert=None if config.sim is not None else insert,
+                               slope_check=slope_check)
+    except KeyboardInterrupt:
+        reporter.close()
+        fail(f"stopped at once; run the same command to resume {out}", EXIT_FAILED)
+    except RigConnectError as exc:  # a ConfigError too, so first
+        reporter.close()
+        fail(str(exc), EXIT_DEVICE)
+    except (CampaignError, ConfigError) as exc:
+        reporter.close()
+        fail(str(exc), EXIT_BAD_INPUT)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    reporter.close()
+    if as_json:
+        print_json(summary.to_json_dict())
+    else:
+        typer.echo(f"{out}: {summary.n_ok} of {summary.n_planned} samples ok, {summary.n_skipped} left failed, "
+                   f"{summary.n_pending} to do; {summary.n_tests_run} tests in {summary.wall_s:.0f} s")
+    if summary.stopped:
+        typer.echo(f"stopped; run the same command to resume", err=True)
+    if summary.stopped or summary.n_ok < summary.n_planned:
+        raise typer.Exit(EXIT_FAILED)
+
+
+def _open_error(exc: Exception, path: Path):
+    # campaign errors name the path already
+    fail(str(exc) if str(path) in str(exc) else f"{path}: {exc}")
+
+
+@dataset_app.command("show")
+def show_cmd(path: Path = typer.Argument(..., help="Campaign file (.h5)."),
+             as_json: bool = typer.Option(False, "--json", help="Print metadata and samples as JSON.")):
+    """Summary table of a campaign's samples."""
+    import dataset
+
+    try:
+        meta, table = dataset.load_metadata(path), dataset.load(path)
+    except (dataset.CampaignError, OSError) as exc:
+        _open_error(exc, path)
+    if as_json:
+        print_json({"metadata": meta, "samples": table.to_dict(orient="records")})
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    n_ok = int((table["status"] == "ok").sum())
+    t = Table(title=f"{path.name}: {meta['material']}, {n_ok}/{len(table)} ok"
+                    f"{' (simulated)' if meta.get('simulated') else ''}, updated {meta['updated_at']}")
+    for head in ("sample", "D mm", "t mm", "status", "F N", "δ mm", "φ deg", "s mm", "M 1/mm"):
+        t.add_column(head, justify="left" if head in ("sample", "status") else "right", no_wrap=True)
+
+    def f(x, fmt):
+        return "" if x != x else format(x, fmt)
+
+    for r in table.itertuples():
+        t.add_row(r.sample_id, f(r.diameter_mm, "g"), f(r.thickness_mm, "g"), r.status, f(r.force_n, ".3f"),
+                  f(r.deflection_mm, ".2f"), f(math.degrees(r.phi_rad), ".1f"), f(r.arc_length_mm, ".1f"),
+                  f(r.metric_per_mm, ".5f"))
+    console = Console()
+    console.print(t)
+    for r in table.itertuples():
+        if r.status != "ok":  # reasons are long: one line each, under the table
+            console.print(f"{r.sample_id} {r.status}: {r.reason}", highlight=False)
+
+
+@dataset_app.command("check")
+def check_cmd(path: Path = typer.Argument(..., help="Campaign file (.h5)."),
+              repair: bool = typer.Option(False, "--repair", help="Rebuild the campaign file from its test files first."),
+              as_json: bool = typer.Option(False, "--json", help="Print the report as JSON.")):
+    """Check schema and integrity; exit 1 when there are problems."""
+    import dataset
+
+    if repair:
+        try:
+            dataset.repair(path)
+        except (dataset.CampaignError, OSError) as exc:
+            _open_error(exc, path)
+    report = dataset.check(path)
+    if as_json:
+        print_json(report.to_json_dict())
+    else:
+        for p in report.problems:
+            typer.echo(f"problem: {p}")
+        for w in report.warnings:
+            typer.echo(f"warning: {w}")
+        typer.echo(f"{path}: {'ok' if report.ok else 'PROBLEMS'} ({report.n_tests} tests, {report.n_samples} "
+                   f"samples, {report.n_ok} ok, {report.n_planned} planned)")
+    if not report.ok:
+        raise typer.Exit(EXIT_FAILED)
+
+
+@dataset_app.command("export")
+def export_cmd(path: Path = typer.Argument(..., help="Campaign file (.h5)."),
+               fmt: str = typer.Option("csv", "--format", help="csv or parquet."),
+               out: Path = typer.Option(..., "--out", help="File to write.")):
+    """Export the samples table (one row per sample) as CSV or Parquet."""
+    import dataset
+
+    if fmt not in ("csv", "parquet"):
+        fail(f"--format {fmt!r}: use csv or parquet")
+    try:
+        table = dataset.export_samples(path, out, fmt=fmt)
+    except (dataset.CampaignError, OSError) as exc:
+        _open_error(exc, path)
+    typer.echo(f"wrote {out}: {len(table)} samples")
+
+
+@dataset_app.command("import")
+def import_cmd(csv_path: Path = typer.Argument(..., help="Measurements CSV (see docs/dataset.md)."),
+               material: str = typer.Option(..., "--material", help="Material label."),
+               out: Path = typer.Option(..., "--out", help="New campaign file (.h5)."),
+               operator: str = typer.Option("", "--operator"), printer: str = typer.Option("", "--printer")):
+    """Import bench measurements (taken without the rig) into a new campaign; every bad line is reported."""
+    import dataset
+
+    try:
+        n = dataset.import_csv(csv_path, material=material, out=out, operator=operator, printer=printer)
+    except dataset.CsvError as exc:
+        fail(str(exc))
+    except dataset.CampaignError as exc:
+        fail(str(exc))
+    typer.echo(f"wrote {out}: {n} samples")
+
+
+def serve_cmd(data: Path = typer.Option(..., "--data", help="Folder of campaign files."),
+              host: str = typer.Option("127.0.0.1", "--host", help="Address to bind; not loopback needs a token."),
+              port: int = typer.Option(8000, "--port"),
+              token: Optional[str] = typer.Option(None, "--token", envvar="BENDLAB_TOKEN",
+                                                  help="Required on every request (Authorization: Bearer ...).")):
+    """Serve the campaigns in a folder read-only over HTTP (OpenAPI at /docs)."""
+    import uvicorn
+
+    from bendlab.service import ServiceSettings, build_app
+
+    try:
+        app = build_app(ServiceSettings(data_dir=str(data), host=host, port=port, token=token))
+    except ValueError as exc:
+        fail(str(exc))
+    uvicorn.run(app, host=host, port=port, log_level="info")
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(campaign_app, name="campaign")
+    app.add_typer(dataset_app, name="dataset")
+    app.command("serve")(serve_cmd)

@@ -1,0 +1,220 @@
+"""Geometry commands: ``skeleton``, ``thickness-field``, ``hollow`` (the design pipeline of paper section 5)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from bendlab.commands.common import EXIT_FAILED, fail, print_json
+
+log = logging.getLogger(__name__)
+
+_MESH = typer.Argument(..., help="Mesh file: STL, OBJ, PLY, OFF or 3MF.")
+_SCALE = typer.Option(None, "--scale-to", help="Rescale so the longest side is this many mm.")
+_REPAIR = typer.Option(False, "--repair", help="Repair a mesh that fails the checks (and report it) instead of refusing.")
+_JSON = typer.Option(False, "--json", help="Print a machine-readable JSON report on stdout.")
+
+
+def _load(mesh_path, scale_to, repair):
+    from design.meshio import MeshError, load_mesh
+
+    try:
+        return load_mesh(mesh_path, scale_to=scale_to, repair=repair)
+    except MeshError as exc:
+        fail(str(exc))
+
+
+def _status(message):
+    """A spinner on stderr while a long step runs (nothing is drawn when stderr is not a terminal)."""
+    from rich.console import Console
+
+    return Console(stderr=True).status(message)
+
+
+def _picture(path, mesh, t_mm, title):
+    """Two views of the mesh coloured by the field (blue thin, red thick)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    from design.field import colour_map
+
+    tf = np.asarray(t_mm)[mesh.faces].mean(axis=1)
+    colours = colour_map(tf, lo=float(np.min(t_mm)), hi=float(np.max(t_mm))) / 255.0
+    fig = plt.figure(figsize=(10, 5))
+    lo, hi = mesh.bounds
+    up = "xyz"[int(np.argmax(hi - lo))]  # models stand along their longest side (the Armadillo's is y)
+    for k, azim in enumerate((-60, 120)):  # front and back
+        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+        ax.add_collection3d(Poly3DCollection(mesh.triangles, facecolors=colours, linewidths=0))
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_zlim(lo[2], hi[2])
+        ax.set_box_aspect(hi - lo)
+        ax.view_init(elev=15, azim=azim, vertical_axis=up)
+        ax.set_axis_off()
+    sm = plt.cm.ScalarMappable(cmap="jet", norm=plt.Normalize(float(np.min(t_mm)), float(np.max(t_mm))))
+    fig.colorbar(sm, ax=fig.axes, label="wall thickness (mm)", shrink=0.7)
+    fig.suptitle(title)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def skeleton(
+    mesh: Path = _MESH,
+    out: Path = typer.Option(..., "--out", help="Skeleton JSON to write (skel.json)."),
+    scale_to: Optional[float] = _SCALE,
+    samples: int = typer.Option(60, "--samples", help="Sample points along the skeleton, shared by branch length."),
+    repair: bool = _REPAIR,
+    as_json: bool = _JSON,
+):
+    """Curve skeleton (branches for limbs, fingers, tails) sampled into points with section normals."""
+    from design.skeleton import save_skeleton, skeletonize
+
+    m, mrep = _load(mesh, scale_to, repair)
+    t0 = time.perf_counter()
+    with _status(f"skeleton of {len(m.faces)} faces"):
+        skel = skeletonize(m, samples=samples)
+    save_skeleton(skel, out)
+    rep = {"mesh": mrep, "out": str(out), "branches": len(skel.branches),
+           "terminal_branches": sum(b.terminal for b in skel.branches),
+           "lengths_mm": [b.length_mm for b in skel.branches], "seconds": time.perf_counter() - t0}
+    if as_json:
+        print_json(rep)
+    else:
+        typer.echo(f"{out}: {rep['branches']} branches ({rep['terminal_branches']} ending in a tip), "
+                   f"{sum(len(b.points_mm) for b in skel.branches)} samples")
+
+
+def thickness_field(
+    mesh: Path = _MESH,
+    skeleton_path: Path = typer.Option(..., "--skeleton", help="Rest skeleton (from `bendlab skeleton`)."),
+    target: Path = typer.Option(..., "--target", help="Target positions of skeleton samples (target.json)."),
+    model: Path = typer.Option(..., "--model", help="Thickness model file (from `bendlab train`)."),
+    out: Path = typer.Option(..., "--out", help="Field PLY to write (colours + thickness_mm per vertex)."),
+    scale_to: Optional[float] = _SCALE,
+    repair: bool = _REPAIR,
+    report: Optional[Path] = typer.Option(None, "--report", help="Also write a picture of the field (PNG)."),
+    as_json: bool = _JSON,
+):
+    """Wall-thickness field from a target skeleton shape and a thickness model (Eq. 13-14 + diffusion)."""
+    import numpy as np
+
+    from design.field import ThicknessField, section_thickness, skeleton_sections, write_field_ply
+    from design.skeleton import SkeletonError, load_skeleton, load_target
+
+    try:
+        from design.models import load_model
+    except ImportError as exc:
+        fail(f"the thickness models (design.models) are not available: {exc}")
+    m, mrep = _load(mesh, scale_to, repair)
+    try:
+        skel = load_skeleton(skeleton_path)
+        targets = load_target(target, skel)
+    except SkeletonError as exc:
+        fail(str(exc))
+    try:
+        mdl = load_model(model)
+    except Exception as exc:  # the model loader's own errors name the file and key
+        fail(f"{model}: cannot load the thickness model ({exc})")
+    timings = {}
+    t0 = time.perf_counter()
+    with _status(f"{sum(len(b.points_mm) for b in skel.branches)} cross-sections"):
+        secs = skeleton_sections(m, skel)
+    timings["sections"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    fld = ThicknessField(m, secs)
+    timings["factorize"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    try:
+        D, M, ts, notes = section_thickness(mdl, secs, skel, targets)
+    except ValueError as exc:
+        fail(str(exc))
+    t = fld.solve(ts)
+    timings["update"] = time.perf_counter() - t0
+    write_field_ply(out, m, t)
+    if report is not None:
+        _picture(report, m, t, f"wall thickness, {Path(mesh).name}")
+    rep = {"mesh": mrep, "out": str(out), "sections": len(D), "diameter_mm": [float(D.min()), float(D.max())],
+           "metric_per_mm": [float(M.min()), float(M.max())],
+           "thickness_mm": {"min": float(t.min()), "max": float(t.max()), "median": float(np.median(t))},
+           "model_warnings": notes, "fixed_vertices": int(len(fld.fixed)), "unconstrained_components_vertices": int(len(fld.orphans)),
+           "timings_s": timings}
+    for note in notes:
+        log.warning("thickness model: %s", note)
+    if as_json:
+        print_json(rep)
+    else:
+        typer.echo(f"{out}: wall {t.min():.2f}-{t.max():.2f} mm over {len(t)} vertices "
+                   f"(update {1e3 * timings['update']:.0f} ms)")
+
+
+def hollow(
+    mesh: Path = _MESH,
+    thickness: str = typer.Option(..., "--thickness", help="Uniform wall in mm (e.g. 1.5) or a field PLY."),
+    out: Path = typer.Option(..., "--out", help="Hollowed mesh to write (STL, OBJ, PLY, OFF, 3MF)."),
+    grid: int = typer.Option(256, "--grid", help="Grid nodes along the longest side."),
+    scale_to: Optional[float] = _SCALE,
+    repair: bool = _REPAIR,
+    allow_thin: bool = typer.Option(False, "--allow-thin", help="Hollow even where walls are under two cells (warn)."),
+    report: Optional[Path] = typer.Option(None, "--report", help="Also write a picture of the field (PNG)."),
+    as_json: bool = _JSON,
+):
+    """Non-uniform hollowing: outer surface plus an inner shell at the field's depth, one closed mesh."""
+    import numpy as np
+
+    from design.field import read_field_ply, write_field_ply
+    from design.hollow import HollowError, hollow as run_hollow
+
+    m, mrep = _load(mesh, scale_to, repair)
+    try:
+        t = float(thickness)
+    except ValueError:
+        path = Path(thickness)
+        if not path.is_file():
+            fail(f"--thickness {thickness!r} is neither a number (mm) nor an existing field PLY")
+        try:
+            fm, t = read_field_ply(path)
+        except ValueError as exc:
+            fail(str(exc))
+        if len(fm.vertices) != len(m.vertices) or np.abs(fm.vertices - m.vertices).max() > 1e-6 * m.extents.max():
+            fail(f"{path}: the field belongs to another mesh or scale ({len(fm.vertices)} vertices vs "
+                 f"{len(m.vertices)}); use the same MESH, --scale-to and --repair as for thickness-field")
+    try:
+        with _status(f"hollowing on a {grid} grid"):
+            res = run_hollow(m, t, grid=grid, thin_wall="warn" if allow_thin else "refuse")
+    except HollowError as exc:
+        fail(str(exc))
+    res.mesh.export(str(out))
+    t_vert = np.full(len(m.vertices), t) if np.ndim(t) == 0 else np.asarray(t)
+    field_path = out.with_suffix(".field.ply")
+    write_field_ply(field_path, m, t_vert)
+    if report is not None:
+        _picture(report, m, t_vert, f"wall thickness, {Path(mesh).name}")
+    rep = {"mesh": mrep, "out": str(out), "field_ply": str(field_path), **res.report}
+    ok = rep.get("watertight", True) and rep.get("self_intersections", 0) == 0 and not rep.get("shells_touch")
+    if as_json:
+        print_json(rep)
+    else:
+        we = rep.get("wall_error", {})
+        typer.echo(f"{out}: {rep['inner_faces']} inner faces, material {rep['volume_material_mm3']:.0f} mm^3, "
+                   f"watertight {rep.get('watertight')}, self-intersections {rep.get('self_intersections')}, "
+                   f"wall error p95 {we.get('p95_mm', float('nan')):.3f} mm, "
+                   f"{rep['timings_s']['total_hollow']:.2f} s")
+    if not ok:
+        typer.echo(f"error: the hollowed mesh failed its checks: {json.dumps({k: rep.get(k) for k in ('watertight', 'self_intersections', 'shells_touch')})}", err=True)
+        raise typer.Exit(EXIT_FAILED)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("skeleton")(skeleton)
+    app.command("thickness-field")(thickness_field)
+    app.command("hollow")(hollow)

@@ -1,0 +1,163 @@
+"""``bendlab sim`` (serve the simulated devices) and ``bendlab bend`` (run one bend test)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from bendlab.commands.common import EXIT_BAD_INPUT, EXIT_DEVICE, EXIT_FAILED, fail, print_json
+
+DEFAULT_RIG = Path("configs/rig-sim.toml")
+
+
+def _quiet_pymodbus() -> None:
+    """pymodbus logs every retried timeout at ERROR with frame dumps; our links count and report them."""
+    import logging
+
+    if logging.getLogger().getEffectiveLevel() > logging.DEBUG:
+        logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
+
+
+def _load(rig: Path, overrides):
+    from confkit import ConfigError
+
+    _quiet_pymodbus()
+    from rig.config import load_rig_config
+
+    try:
+        return load_rig_config(rig, overrides or ())
+    except ConfigError as exc:
+        fail(str(exc), EXIT_BAD_INPUT)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("sim")
+    def sim(
+        rig: Path = typer.Option(DEFAULT_RIG, "--rig", help="Rig config with a [sim] section."),
+        set_: Optional[List[str]] = typer.Option(None, "--set", help="Override a config key: KEY=VALUE."),
+        json_out: bool = typer.Option(False, "--json", help="One JSON line per device, then serve."),
+        duration_s: Optional[float] = typer.Option(None, "--duration", help="Serve this long (wall s), then exit."),
+    ):
+        """Run only the simulated devices (real servers on loopback / ptys) for other clients."""
+        import threading
+        import time
+
+        from rig.sim.clock import ScaledClock
+        from rig.sim.servers import SimServers
+        from rig.sim.world import SimWorld
+
+        config = _load(rig, set_)
+        if config.sim is None:
+            fail(f"{rig}: key 'sim': missing; `bendlab sim` needs a config whose devices are simulated",
+                 EXIT_BAD_INPUT)
+        world = SimWorld(config.sim, steps_per_mm=config.vise.steps_per_mm, clock=ScaledClock(config.sim.time_scale),
+                         clamp_length_mm=config.vise.clamp_length_mm)
+        try:
+            servers = SimServers(world, config)
+            servers.start()
+        except (OSError, ValueError) as exc:
+            servers.stop()
+            hint = "; a port in use? (--set vise.link.port=0 picks a free one)" if isinstance(exc, OSError) else ""
+            fail(f"{rig}: key 'sim': cannot start the simulated devices ({exc}){hint}", EXIT_DEVICE)
+        try:
+            for name, ep in servers.endpoints.items():
+                if json_out:
+                    print_json(ep.to_json_dict())
+                else:
+                    where = f"{ep.host}:{ep.port}" if ep.transport == "tcp" else ep.path
+                    typer.echo(f"{name}: {ep.transport} {where}"
+                               + (f" device id {ep.device_id}" if ep.device_id is not None else "")
+                               + f" ({ep.profile})")
+            if not json_out:
+                typer.echo("serving; Ctrl-C to stop", err=True)
+            done = threading.Event()
+            deadline = None if duration_s is None else time.monotonic() + duration_s
+            while not done.wait(0.2):
+                if deadline is not None and time.monotonic() > deadline:
+                    break
+        except KeyboardInterrupt:
+            pass
+        finally:
+            servers.stop()
+
+    @app.command("bend")
+    def bend(
+        rig: Path = typer.Option(DEFAULT_RIG, "--rig", help="Rig config (TOML)."),
+        diameter: float = typer.Option(..., "--diameter", help="Tube outer diameter D, mm."),
+        thickness: float = typer.Option(..., "--thickness", help="Wall thickness t, mm (D/2: solid)."),
+        length: float = typer.Option(100.0, "--length", help="Tube length, mm."),
+        sample_id: Optional[str] = typer.Option(None, "--sample-id", help="Sample id for the record."),
+        set_: Optional[List[str]] = typer.Option(None, "--set", help="Override a config key: KEY=VALUE."),
+        json_out: bool = typer.Option(False, "--json", help="Print the result as one JSON object."),
+    ):
+        """Run one bend test: tare, approach, hold the target force for the dwell, retract."""
+        import signal
+        import threading
+
+        import mechanics
+        from confkit import ConfigError
+        from rig.procedure import run_bend_test
+        from rig.session import open_rig
+
+        config = _load(rig, set_)
+        try:
+            tube = mechanics.Tube.uniform(diameter, thickness, length)
+            tube.free_part(config.vise.clamp_length_mm)
+        except ValueError as exc:
+            fail(f"specimen D = {diameter} mm, t = {thickness} mm, length = {length} mm: {exc}", EXIT_BAD_INPUT)
+        try:
+            session = open_rig(config)
+        except ConfigError as exc:
+            fail(str(exc), EXIT_DEVICE)
+        stop = threading.Event()
+        previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
+        try:
+            with session:
+                if session.sim is not None:
+                    session.sim.load_specimen(tube, sample_id=sample_id or f"D{diameter:g}-t{thickness:g}")
+                capture = (lambda s: s.camera.capture()) if session.camera is not None else None
+                if json_out:
+                    record = run_bend_test(session, tube, capture=capture, stop=stop)
+                else:
+                    from rich.console import Console
+
+                    console = Console(stderr=True)
+                    with console.status("connecting") as status:
+                        def progress(phase, force_n, position_mm):
+                            status.update(f"{phase:<14} force {force_n:8.4f} N   vise {position_mm:8.3f} mm")
+
+                        record = run_bend_test(session, tube, progress=progress, capture=capture, stop=stop)
+        finally:
+            signal.signal(signal.SIGINT, previous)
+        if json_out:
+            print_json(record.to_json_dict())
+        else:
+            _summary(record)
+        if record.status != "ok":
+            raise typer.Exit(EXIT_FAILED)
+
+
+def _summary(record) -> None:
+    r = record
+    sp = r.specimen
+    lines = [
+        f"status      {r.status} ({r.reason})",
+        f"specimen    D {sp['diameter_mm']:g} mm, t {sp['thickness_mm']:g} mm, length {sp['length_mm']:g} mm, "
+        f"free {sp['free_length_mm']:g} mm",
+        f"target      {r.force_target_n:.4f} N",
+    ]
+    if r.hold is not None:
+        lines.append(f"hold        mean {r.hold.mean_n:.5f} N, max |error| {r.hold.max_abs_error_n:.5f} N, "
+                     f"{r.hold.duration_s:.2f} s")
+    if r.deflection_mm is not None:
+        lines.append(f"deflection  {r.deflection_mm:.3f} mm (vise at {r.position_mm:.3f} mm)")
+    if r.settle_time_s is not None:
+        lines.append(f"settle      {r.settle_time_s:.2f} s from contact; loop {r.loop_rate_hz:.1f} Hz")
+    lines.append(f"retries     {r.retries}")
+    if r.sim is not None:
+        lines.append(f"sim truth   E0 {r.sim['modulus_mpa']:g} MPa, Einf {r.sim['relaxed_modulus_mpa']:g} MPa, "
+                     f"deflection {r.sim['deflection_mm']:.3f} mm, "
+                     f"vise carriage now {r.sim['vise_carriage_mm']:.3f} mm")
+    typer.echo("\n".join(lines))

@@ -1,0 +1,215 @@
+"""``bendlab demo``: the main job end to end on the simulated rig.
+
+Plan and run a 45-tube calibration campaign (time-scaled), train the thickness model (``auto``), design
+three tubes for three target bends with each design method, hollow them, load each hollowed part (its own
+cross-sections) into the simulator, bend-test and photograph it, verify the photo against the target and
+write a report folder (tables, plots, meshes, README.md).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+#: The simulated rig the demo runs on, relative to the source tree.
+DEFAULT_RIG = Path(__file__).resolve().parents[1] / "configs" / "rig-sim.toml"
+DIAMETER_MM = 10.0
+METHODS = ("paper", "load-aware")
+
+
+def _console(quiet: bool):
+    from rich.console import Console
+
+    return Console(stderr=True, quiet=quiet)
+
+
+def run_demo(out, *, seed: int = 1, grid: int = 256, quiet: bool = False, rig_path=None,
+             overrides: tuple[str, ...] = (), n_random: int = 20, grid_plan=(5, 5)) -> dict:
+    """Run the demo into the folder ``out`` and return its summary (also written as ``summary.json``).
+
+    Parameters
+    ----------
+    out : path
+        Report folder (created).  A campaign already in it is resumed, not redone.
+    seed : int
+        Seed of the campaign plan and of the simulator.
+    grid : int
+        Hollowing grid (cells along the longest side of the part).
+    quiet : bool
+        No console output (the ``--json`` mode).
+    rig_path : path, optional
+        The simulated rig config; default ``configs/rig-sim.toml``.
+    overrides : tuple of str
+        ``KEY=VALUE`` overrides of the rig config.
+    n_random, grid_plan
+        Campaign size (the paper's: 20 random + 5 x 5).
+    """
+    import dataset
+    import design.models
+    import vision
+    from bendlab.campaign import run_campaign
+    from bendlab.closed_loop import demo_targets, hollow_design, save_target, tube_from_part, verify_design
+    from bendlab.commands.dataset import _RichReporter
+    from design.tube import design_tube
+    from rig.config import load_rig_config
+    from rig.procedure import run_bend_test
+    from rig.session import open_rig
+
+    con = _console(quiet)
+    t_start = time.monotonic()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    timings: dict[str, float] = {}
+    rig_path = Path(rig_path) if rig_path else DEFAULT_RIG
+    sets = [f"sim.seed={seed}", *overrides]
+    cfg = load_rig_config(rig_path, sets)
+    if cfg.sim is None or cfg.camera is None:
+        raise ValueError(f"{rig_path}: the demo needs a simulated rig with a [camera] (kind = 'sim')")
+
+    # 1. The calibration campaign.
+    con.rule("[bold]1/4 calibration campaign")
+    t0 = time.monotonic()
+    plan = dataset.make_plan(material="demo-tpu", seed=seed, grid=tuple(grid_plan), n_random=n_random)
+    dataset.write_plan_csv(out / "plan.csv", plan)
+    h5 = out / "campaign.h5"
+    reporter = None if quiet else _RichReporter(con)
+    try:
+        summary = run_campaign(plan, rig_config=cfg, out=h5, on_failure="retry", reporter=reporter,
+                               operator="bendlab demo", printer="simulated")
+    finally:
+        if reporter is not None:
+            reporter.close()
+    timings["campaign_s"] = time.monotonic() - t0
+    con.print(f"campaign: {summary.n_ok}/{summary.n_planned} ok in {timings['campaign_s']:.0f} s -> {h5}")
+
+    # 2. Learning.
+    con.rule("[bold]2/4 thickness model")
+    t0 = time.monotonic()
+    df = dataset.load(h5)
+    meta = dataset.load_metadata(h5)
+    trained = design.models.train_with_results(df, meta, method="auto", seed=seed,
+                                               campaign={"path": str(h5)})
+    model = trained.model
+    model.save(out / "model.json")
+    rows = [r.summary() for r in trained.results]
+    timings["learning_s"] = time.monotonic() - t0
+    (out / "models.json").write_text(json.dumps(rows, indent=1, default=float))
+    con.print(design.models.format_table(list(trained.results)))
+    con.print(f"model: {model.method} (auto, by cross-validation) -> {out / 'model.json'}")
+
+    # 3-4. Designed tubes: design, hollow, load the part into the simulator, bend, photograph, verify.
+    con.rule("[bold]3/4 designed tubes")
+    targets = demo_targets(free_length_mm=model.free_length_mm, force_n=model.force_n, diameter_mm=DIAMETER_MM)
+    results = []
+    t0 = time.monotonic()
+    with open_rig(cfg) as session:
+        for name, pts in targets.items():
+            save_target(out / f"target-{name}.json", pts, note=f"demo target {name!r}")
+            for method in METHODS:
+                tag = f"{name}-{method}"
+                folder = out / "tubes" / tag
+                folder.mkdir(parents=True, exist_ok=True)
+                row = _designed_tube(session, model, pts, method, folder, tag, grid=grid,
+                                     design_tube=design_tube, hollow_design=hollow_design,
+                                     tube_from_part=tube_from_part, run_bend_test=run_bend_test,
+                                     vision=vision, verify_design=verify_design)
+                row["target"] = name
+                results.append(row)
+                con.print(f"{tag:>22}: wall {row['wall_min_mm']:.2f}-{row['wall_max_mm']:.2f} mm, predicted "
+                          f"{row['predicted_max_deviation_pct']:.2f} %, measured "
+                          f"{_fmt(row['max_deviation_pct'])} % ({'pass' if row['pass'] else 'FAIL'})")
+    timings["designed_tubes_s"] = time.monotonic() - t0
+
+    con.rule("[bold]4/4 report")
+    timings["total_s"] = time.monotonic() - t_start
+    result = {
+        "out": str(out),
+        "campaign": {"path": str(h5), "n_ok": summary.n_ok, "n_planned": summary.n_planned},
+        "model": {"path": str(out / "model.json"), "method": model.method},
+        "model_comparison": rows,
+        "tubes": results,
+        "timings_s": timings,
+    }
+    (out / "summary.json").write_text(json.dumps(result, indent=1, default=float))
+    _write_report(out, result)
+    con.print(f"report: {out / 'README.md'}  ({timings['total_s']:.0f} s in all)")
+    return result
+
+
+def _fmt(v):
+    return "n/a" if v is None else f"{v:.2f}"
+
+
+def _designed_tube(session, model, pts, method, folder, tag, *, grid, design_tube, hollow_design,
+                   tube_from_part, run_bend_test, vision, verify_design) -> dict:
+    des = design_tube(model, pts, diameter_mm=DIAMETER_MM, method=method)
+    mesh, hollow_report = hollow_design(des, grid=grid)
+    mesh.export(folder / "tube.stl")
+    doc = des.to_json_dict() | {"model": {"method": model.method}, "mesh": {"path": "tube.stl"}}
+    (folder / "design.json").write_text(json.dumps(doc, indent=1, default=float))
+    part = tube_from_part(mesh, length_mm=des.length_mm)
+    session.sim.load_specimen(part, sample_id=tag)
+    record = run_bend_test(session, part, capture=lambda s: s.camera.capture())
+    row = {
+        "tube": tag, "method": method, "bend_status": record.status, "bend_reason": record.reason,
+        "wall_min_mm": float(des.thickness_mm.min()), "wall_max_mm": float(des.thickness_mm.max()),
+        "predicted_max_deviation_pct": des.predicted_max_deviation_pct, "reachable": not des.shortfalls,
+        "hollow_watertight": hollow_report.get("watertight"),
+        "max_deviation_pct": None, "rms_deviation_pct": None, "pass": False, "problems": [],
+    }
+    if record.status != "ok" or record.photo is None:
+        row["problems"] = [f"bend test {record.status}: {record.reason}"]
+        return row
+    vision.write_image(folder / "photo.png", record.photo.image)
+    meas = vision.measure_photo(record.photo.image, mm_per_px=record.photo.mm_per_px)
+    ver = verify_design(doc, meas, report=folder / "verify.png")
+    (folder / "verify.json").write_text(json.dumps(ver.to_json_dict(), indent=1, default=float))
+    row.update(max_deviation_pct=ver.max_deviation_pct, rms_deviation_pct=ver.rms_deviation_pct,
+               **{"pass": ver.passed}, problems=ver.problems,
+               true_centerline_error_mm=_truth_error(record.photo.truth, meas))
+    return row
+
+
+def _truth_error(truth, meas):
+    """Max distance (mm) between the measured centerline and the simulator's true one, for the report."""
+    if not truth or "centerline_mm" not in truth:
+        return None
+    true = np.asarray(truth["centerline_mm"], dtype=float)
+    m = np.asarray(meas.centerline_mm)
+    d = np.min(np.linalg.norm(m[:, None, :] - true[None, :, :], axis=2), axis=1)
+    return float(d.max())
+
+
+def _write_report(out: Path, result: dict) -> None:
+    lines = [
+        "# bendlab demo report", "",
+        f"Campaign: {result['campaign']['n_ok']}/{result['campaign']['n_planned']} tubes ok "
+        f"(`campaign.h5`, plan in `plan.csv`). Model: `{result['model']['method']}` (`model.json`).", "",
+        "## Thickness models (cross-validated on the campaign)", "",
+    ]
+    rows = result["model_comparison"]
+    if rows:
+        keys = list(rows[0].keys())
+        lines += ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+        for r in rows:
+            lines.append("| " + " | ".join(_cell(r.get(k)) for k in keys) + " |")
+    lines += ["", "## Designed tubes (D = 10 mm, bent on the simulated rig, measured from the photo)", "",
+              "| tube | method | wall (mm) | predicted max dev (%) | measured max dev (%) | rms (%) | pass |",
+              "|---|---|---|---|---|---|---|"]
+    for r in result["tubes"]:
+        lines.append(f"| {r['tube']} | {r['method']} | {r['wall_min_mm']:.2f}-{r['wall_max_mm']:.2f} | "
+                     f"{r['predicted_max_deviation_pct']:.2f} | {_fmt(r['max_deviation_pct'])} | "
+                     f"{_fmt(r['rms_deviation_pct'])} | {'yes' if r['pass'] else 'no'} |")
+    lines += ["", "Each tube folder under `tubes/` holds `design.json`, the hollowed `tube.stl`, the photo and "
+              "`verify.png` (designed dashed, measured solid).", "",
+              "Timings (s): " + ", ".join(f"{k} {v:.0f}" for k, v in result["timings_s"].items()), ""]
+    (out / "README.md").write_text("\n".join(lines))
+
+
+def _cell(v):
+    if isinstance(v, float):
+        return f"{v:.3g}"
+    return "" if v is None else str(v)

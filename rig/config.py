@@ -1,0 +1,289 @@
+"""The rig config: a TOML file validated into :class:`RigConfig` (``confkit.Strict``: unknown keys,
+missing sections and wrong types are errors that name the file and the key).
+
+Profiles (register maps, command tables) are referenced by path, relative to the config file, and inlined
+before validation, so the resolved config recorded with every run carries the full register map, and
+``--set vise.profile.registers.position.address=288`` reaches into it.  A ``[sim]`` section makes the rig
+simulated: the session starts the simulated devices itself.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BeforeValidator, PrivateAttr, model_validator
+
+import confkit
+from confkit import ConfigError, Strict
+from rig.camera import CameraConfig
+from rig.drivers.maps import ForceProfile, ViseProfile
+
+# TOML has arrays, not tuples; a pair is given as [a, b]
+_as_tuple = BeforeValidator(lambda v: tuple(v) if isinstance(v, list) else v)
+Pair = Annotated[tuple[float, float], _as_tuple]
+Triple = Annotated[tuple[float, float, float], _as_tuple]
+
+
+class LinkConfig(Strict):
+    """Where a device is.  ``url = "sim"`` (RTU, ASCII) is the simulator's pty; ``port = 0`` (TCP) is a free
+    loopback port picked by the simulator."""
+
+    transport: Literal["tcp", "rtu", "ascii"]
+    host: str = "127.0.0.1"
+    port: int = 502
+    url: str = ""
+    baudrate: int = 115200
+    device_id: int = 1
+    #: wall-clock wait for each reply, s
+    timeout_s: float = 0.5
+    #: extra tries after a comms fault (timeouts, CRC errors); counted in the record
+    retries: int = 3
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.transport in ("rtu", "ascii") and not self.url:
+            raise ValueError(f"transport {self.transport!r} needs url (a serial device, pty or pyserial URL)")
+        if not 0 <= self.port <= 65535:
+            raise ValueError("port must be in 0..65535")
+        if self.timeout_s <= 0 or self.retries < 0:
+            raise ValueError("timeout_s must be > 0 and retries >= 0")
+        return self
+
+
+class ViseConfig(Strict):
+    """The vise axis: its drive (link + profile) and its mechanics."""
+
+    link: LinkConfig
+    profile: ViseProfile
+    #: lead-screw pitch, mm per revolution
+    lead_mm: float
+    steps_per_rev: int = 200
+    microsteps: int = 16
+    speed_mm_s: float = 10.0
+    accel_mm_s2: float = 100.0
+    #: allowed positions [min, max], mm (0 = home, positive toward the platform)
+    travel_mm: Pair = (0.0, 95.0)
+    #: lost motion on reversal, mm (the procedure corrects the deflection for it)
+    backlash_mm: float = 0.0
+    #: length of tube the jaws grip, mm (free length = tube length - this)
+    clamp_length_mm: float = 10.0
+
+    @property
+    def steps_per_mm(self) -> float:
+        return self.steps_per_rev * self.microsteps / self.lead_mm
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.link.transport == "ascii":
+            raise ValueError("vise.link.transport must be 'tcp' or 'rtu' (the vise drive speaks Modbus)")
+        if self.lead_mm <= 0 or self.speed_mm_s <= 0 or self.accel_mm_s2 <= 0:
+            raise ValueError("lead_mm, speed_mm_s and accel_mm_s2 must be > 0")
+        if self.travel_mm[0] >= self.travel_mm[1]:
+            raise ValueError("travel_mm must be [min, max] with min < max")
+        return self
+
+
+class ForceConfig(Strict):
+    """The force sensor under the platform: a Modbus transmitter (profile) or an ASCII gauge."""
+
+    kind: Literal["modbus", "ascii"]
+    link: LinkConfig
+    profile: ForceProfile | None = None
+    #: the unit the sensor must report
+    unit: str = "N"
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.kind == "modbus" and self.profile is None:
+            raise ValueError("force.kind = 'modbus' needs force.profile (a register map)")
+        if self.kind == "modbus" and self.link.transport == "ascii":
+            raise ValueError("force.kind = 'modbus' needs link.transport 'tcp' or 'rtu'")
+        if self.kind == "ascii" and self.link.transport != "ascii":
+            raise ValueError("force.kind = 'ascii' needs link.transport = 'ascii'")
+        return self
+
+
+class ProcedureConfig(Strict):
+    """The bend test: approach, force control, safety."""
+
+    force_target_n: float = 0.373
+    #: stop at once and retract above this force, N
+    force_ceiling_n: float = 1.5
+    #: filtered force that counts as contact, N
+    contact_threshold_n: float = 0.005
+    #: fast approach: this far from home at fast speed (stay short of the platform), mm
+    approach_fast_mm: float = 3.5
+    approach_fast_speed_mm_s: float = 10.0
+    approach_slow_speed_mm_s: float = 1.0
+    #: no contact within this travel from home -> abort, mm
+    approach_max_mm: float = 20.0
+    #: loading speed limit, mm/s
+    load_speed_mm_s: float = 10.0
+    #: control period on the session clock, s (the loop runs no faster)
+    control_period_s: float = 0.05
+    #: moving-average window of the force filter, s
+    filter_window_s: float = 0.1
+    #: loop gain (fraction of the estimated correction applied per period), 0..1
+    gain: float = 0.5
+    #: integral gain per period on the summed error (takes up creep)
+    integral_gain: float = 0.02
+    #: give up if the hold band is not reached within this time after contact, s
+    settle_timeout_s: float = 30.0
+    #: a device silent for longer than this (session clock) stops the test, s
+    watchdog_s: float = 1.0
+    #: where to retract to at the end, mm
+    retract_to_mm: float = 0.0
+
+    @model_validator(mode="after")
+    def _check(self):
+        if not 0 < self.force_target_n < self.force_ceiling_n:
+            raise ValueError("need 0 < force_target_n < force_ceiling_n")
+        if not 0 < self.gain <= 1:
+            raise ValueError("gain must be in (0, 1]")
+        return self
+
+
+class HoldConfig(Strict):
+    """Acceptance of the hold: filtered force within ``band_frac`` of the target for ``dwell_s``, and the
+    mean over the dwell within ``mean_tolerance_frac``."""
+
+    band_frac: float = 0.01
+    dwell_s: float = 3.0
+    mean_tolerance_frac: float = 0.003
+
+
+class MaterialConfig(Strict):
+    """One-term Prony series of the simulated material."""
+
+    instant_modulus_mpa: float = 15.0
+    relaxed_modulus_mpa: float = 10.5
+    tau_s: float = 4.0
+
+
+class SimAxisConfig(Strict):
+    backlash_mm: float = 0.05
+    #: hard limits of the simulated axis, mm
+    travel_mm: Pair = (-1.0, 100.0)
+    max_speed_mm_s: float = 20.0
+    max_accel_mm_s2: float = 200.0
+
+
+class LoadCellConfig(Strict):
+    noise_n: float = 0.0005
+    sample_rate_hz: float = 100.0
+    #: zero offset that tare removes, N
+    offset_n: float = 0.05
+    #: unit the simulated ASCII gauge / transmitter reports ("N"; tests set another to check the driver)
+    unit: str = "N"
+
+
+class FaultConfig(Strict):
+    """Fault injection on the simulated devices' replies."""
+
+    #: fraction of replies dropped (never sent)
+    drop_rate: float = 0.0
+    #: fraction of replies damaged (broken CRC on RTU, wrong transaction id on TCP, garbled ASCII)
+    corrupt_rate: float = 0.0
+    #: the force sensor stops answering this many s (session clock) after the specimen is loaded
+    force_dead_after_s: float | None = None
+
+
+class SimConfig(Strict):
+    """The simulated rig: physics and devices behind real servers."""
+
+    #: simulated seconds per wall second
+    time_scale: float = 10.0
+    seed: int = 1
+    #: largest physics step, s (simulated)
+    dt_s: float = 0.005
+    #: tip above the platform with the vise at home, mm
+    gap_mm: float = 5.0
+    jaw_height_mm: float = 12.0
+    #: the default specimen loaded when the session opens (D, t, length), mm
+    specimen_mm: Triple = (10.0, 2.0, 100.0)
+    material: MaterialConfig = MaterialConfig()
+    axis: SimAxisConfig = SimAxisConfig()
+    load_cell: LoadCellConfig = LoadCellConfig()
+    faults: FaultConfig = FaultConfig()
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.time_scale <= 0 or self.dt_s <= 0:
+            raise ValueError("time_scale and dt_s must be > 0")
+        for name in ("drop_rate", "corrupt_rate"):
+            if not 0 <= getattr(self.faults, name) < 1:
+                raise ValueError(f"faults.{name} must be in [0, 1)")
+        return self
+
+
+class RecordConfig(Strict):
+    operator: str = ""
+    material: str = ""
+    printer: str = ""
+
+
+class RigConfig(Strict):
+    """A whole rig.  Sections: vise, force, procedure, hold, sim (simulated rig only), camera (optional)."""
+
+    name: str = "bend rig"
+    vise: ViseConfig
+    force: ForceConfig
+    procedure: ProcedureConfig = ProcedureConfig()
+    hold: HoldConfig = HoldConfig()
+    record: RecordConfig = RecordConfig()
+    sim: SimConfig | None = None
+    camera: CameraConfig | None = None
+
+    _source: str = PrivateAttr(default="<config>")
+
+    @property
+    def source(self) -> str:
+        """The file this config was loaded from (for error messages)."""
+        return self._source
+
+    @property
+    def simulated(self) -> bool:
+        return self.sim is not None
+
+
+def _inline_profiles(data: dict, base: Path, source: str) -> dict:
+    for section in ("vise", "force"):
+        sec = data.get(section)
+        if isinstance(sec, dict) and isinstance(sec.get("profile"), str):
+            ref = Path(sec["profile"])
+            path = ref if ref.is_absolute() else base / ref
+            try:
+                sec["profile"] = confkit.read_toml(path)
+            except ConfigError as exc:
+                raise ConfigError(f"{source}: key '{section}.profile': {exc}", path=source,
+                                  key=f"{section}.profile") from None
+    return data
+
+
+def load_rig_config(path, overrides=()) -> RigConfig:
+    """Read a rig config (TOML), inline its profiles, apply ``KEY=VALUE`` overrides and validate.
+
+    Raises
+    ------
+    confkit.ConfigError
+        Naming the file, the key and what was expected.
+    """
+    path = Path(path)
+    data = confkit.read_toml(path)
+    data = _inline_profiles(data, path.parent, str(path))
+    data = confkit.apply_overrides(data, overrides)
+    data = _inline_profiles(data, path.parent, str(path))  # an override may name another profile file
+    cfg = confkit.load_dict(RigConfig, data, source=str(path))
+    cfg._source = str(path)
+    return cfg
+
+
+def rig_config_from_dict(data: dict, *, source: str = "<config>", base: Path | str = ".") -> RigConfig:
+    """Validate an already-parsed rig config (profiles by path are resolved against ``base``)."""
+    import copy
+
+    data = _inline_profiles(copy.deepcopy(data), Path(base), source)
+    cfg = confkit.load_dict(RigConfig, data, source=source)
+    cfg._source = source
+    return cfg

@@ -1,0 +1,1 @@
+"""Drivers: register maps and command tables (from config files) turned into devices with units."""

@@ -1,0 +1,83 @@
+"""Register maps as config: one register's address, type and word order, and the codec for its words.
+
+The codec is plain ``struct`` (no pymodbus), so the simulator's servers and the drivers share it and a
+test can check words against a device manual.
+
+Examples
+--------
+>>> spec = Register(address=0x0120, type="int32", word_order="big")
+>>> encode(-2, spec)
+[65535, 65534]
+>>> decode([65535, 65534], spec)
+-2
+>>> decode(encode(0.373, Register(address=0, type="float32", word_order="little")),
+...        Register(address=0, type="float32", word_order="little"))  # doctest: +ELLIPSIS
+0.37299999...
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Literal
+
+from confkit import Strict
+
+RegisterType = Literal["uint16", "int16", "uint32", "int32", "float32"]
+
+_FORMATS = {"uint16": ">H", "int16": ">h", "uint32": ">I", "int32": ">i", "float32": ">f"}
+
+
+class Register(Strict):
+    """One register (or a pair for 32-bit values) in a device's holding-register space."""
+
+    #: first register address (0-based, as on the wire)
+    address: int
+    type: RegisterType = "uint16"
+    #: for 32-bit types: "big" = high word first (Oriental Motor, most transmitters), "little" = low first
+    word_order: Literal["big", "little"] = "big"
+    #: informative: what the value means and its unit on the device
+    doc: str = ""
+
+    @property
+    def count(self) -> int:
+        return 1 if self.type.endswith("16") else 2
+
+
+def encode(value, spec: Register) -> list[int]:
+    """Words (list of int in 0..65535) that carry ``value`` in register ``spec``."""
+    fmt = _FORMATS[spec.type]
+    if spec.type != "float32":
+        value = int(round(value))
+    raw = struct.pack(fmt, value)
+    words = [int.from_bytes(raw[i:i + 2], "big") for i in range(0, len(raw), 2)]
+    return words[::-1] if spec.word_order == "little" else words
+
+
+def decode(words, spec: Register):
+    """The value that ``words`` (as read from ``spec.address`` on) carry."""
+    words = list(words)[: spec.count]
+    if len(words) != spec.count:
+        raise ValueError(f"register at 0x{spec.address:04X} ({spec.type}) needs {spec.count} words")
+    if spec.word_order == "little":
+        words = words[::-1]
+    raw = b"".join(int(w).to_bytes(2, "big") for w in words)
+    return struct.unpack(_FORMATS[spec.type], raw)[0]
+
+
+def span(specs) -> tuple[int, int]:
+    """(first address, count) of the smallest block covering all ``specs``."""
+    specs = list(specs)
+    lo = min(s.address for s in specs)
+    hi = max(s.address + s.count for s in specs)
+    return lo, hi - lo
+
+
+def contiguous_runs(words_at: dict[int, int]) -> list[tuple[int, list[int]]]:
+    """Group {address: word} into [(start, [words...])] runs of consecutive addresses, ascending."""
+    runs: list[tuple[int, list[int]]] = []
+    for addr in sorted(words_at):
+        if runs and runs[-1][0] + len(runs[-1][1]) == addr:
+            runs[-1][1].append(words_at[addr])
+        else:
+            runs.append((addr, [words_at[addr]]))
+    return runs

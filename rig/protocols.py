@@ -1,0 +1,77 @@
+"""Device interfaces of the rig as ``typing.Protocol``: a real device, the simulated one and a test double
+are interchangeable.  A reading is a small frozen dataclass, never a bare float."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One measured value.
+
+    Attributes
+    ----------
+    value : float
+    unit : str
+        For forces always "N" after the driver's unit check.
+    timestamp_s : float, s
+        On the session clock (monotonic; scaled in simulation).
+    """
+
+    value: float
+    unit: str
+    timestamp_s: float
+
+
+@dataclass(frozen=True)
+class ViseStatus:
+    """State of the vise axis as its drive reports it."""
+
+    position_mm: float
+    busy: bool
+    in_position: bool
+    alarm: bool
+    ready: bool
+    alarm_code: int = 0
+
+
+@runtime_checkable
+class Vise(Protocol):
+    """The screw-driven vise axis; positions in mm, positive toward the platform."""
+
+    travel_mm: tuple[float, float]
+    steps_per_mm: float
+
+    def status(self) -> ViseStatus: ...
+
+    def position_mm(self) -> float: ...
+
+    def move_to(self, position_mm: float, *, speed_mm_s: float | None = None,
+                accel_mm_s2: float | None = None) -> None: ...
+
+    def move_by(self, delta_mm: float, *, speed_mm_s: float | None = None) -> None: ...
+
+    def stop(self) -> None: ...
+
+    def emergency_stop(self) -> None: ...
+
+    def home(self) -> None: ...
+
+    def zero(self) -> None: ...
+
+    def clear_alarm(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+@runtime_checkable
+class ForceSensor(Protocol):
+    """A force sensor under the platform; ``read()`` in N (unit checked), ``tare()`` zeroes it."""
+
+    def read(self) -> Reading: ...
+
+    def tare(self) -> None: ...
+
+    def close(self) -> None: ...

@@ -1,0 +1,110 @@
+"""Reading photos and turning them into one float gray channel, with exposure checks.
+
+OpenCV's BGR order is converted at this boundary: arrays handed around are RGB (or gray).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from vision.errors import ExposureError, ImageReadError
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Read an image file as it is stored (no rescaling).
+
+    Returns
+    -------
+    (H, W) or (H, W, 3) or (H, W, 4) uint8 or uint16
+        Gray, RGB or RGBA.
+
+    Raises
+    ------
+    ImageReadError
+        The file does not exist or OpenCV cannot decode it.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ImageReadError(f"{p}: no such image file (check the path)")
+    data = np.fromfile(str(p), dtype=np.uint8)
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if img is None:
+        raise ImageReadError(f"{p}: not a readable image (PNG, TIFF, JPEG, ... expected); is the file complete?")
+    if img.ndim == 3 and img.shape[2] == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    elif img.ndim == 3 and img.shape[2] == 4:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGBA)
+    return img
+
+
+def write_image(path: str | Path, image: np.ndarray) -> None:
+    """Write a gray or RGB(A) array to an image file (format from the suffix)."""
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+    elif img.ndim == 3 and img.shape[2] == 4:
+        img = cv2.cvtColor(img, cv2.COLOR_RGBA2BGRA)
+    ok, buf = cv2.imencode(Path(path).suffix or ".png", img)
+    if not ok:
+        raise ImageReadError(f"{path}: cannot encode an image with this suffix (use .png or .tif)")
+    buf.tofile(str(path))
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """One gray channel in [0, 1] (fraction of full scale of the integer type).
+
+    Parameters
+    ----------
+    image : (H, W), (H, W, 3) RGB or (H, W, 4) RGBA; uint8, uint16, or float in [0, 1]
+        RGBA is composited over white (transparent = background).
+
+    Returns
+    -------
+    (H, W) float32
+    """
+    img = np.asarray(image)
+    if img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (3, 4)) or min(img.shape[:2]) < 16:
+        raise ImageReadError(f"expected an (H, W), (H, W, 3) or (H, W, 4) image of at least 16 x 16 px, "
+                             f"got shape {img.shape}")
+    if img.dtype == np.uint8:
+        f = img.astype(np.float32) / 255.0
+    elif img.dtype == np.uint16:
+        f = img.astype(np.float32) / 65535.0
+    elif np.issubdtype(img.dtype, np.floating):
+        f = img.astype(np.float32)
+        if np.nanmin(f) < 0 or np.nanmax(f) > 1:
+            raise ImageReadError("a float image must hold values in [0, 1]; convert counts first")
+    else:
+        raise ImageReadError(f"unsupported pixel type {img.dtype}; use uint8, uint16 or float")
+    if f.ndim == 3:
+        rgb = f[..., :3]
+        gray = 0.299 * rgb[..., 0] + 0.587 * rgb[..., 1] + 0.114 * rgb[..., 2]
+        if f.shape[2] == 4:
+            a = f[..., 3]
+            gray = gray * a + (1.0 - a)
+        f = gray.astype(np.float32)
+    return np.ascontiguousarray(f)
+
+
+def check_exposure(gray: np.ndarray) -> None:
+    """Refuse blown-out, black and featureless photos.
+
+    Raises
+    ------
+    ExposureError
+    """
+    lo, med, hi = np.percentile(gray[::4, ::4], [0.5, 50, 99.5])
+    clipped_hi = float(np.mean(gray[::4, ::4] >= 0.995))
+    clipped_lo = float(np.mean(gray[::4, ::4] <= 0.005))
+    if clipped_hi > 0.98 or (med >= 0.99 and hi - lo < 0.05):
+        raise ExposureError(f"the photo is blown out ({100 * clipped_hi:.0f} % of pixels at full scale); "
+                            "reduce exposure or light and take it again")
+    if clipped_lo > 0.98 or med < 0.02:
+        raise ExposureError(f"the photo is black (median level {100 * med:.1f} % of full scale); "
+                            "check the lens cap, the light and the exposure")
+    if hi - lo < 0.05:
+        raise ExposureError(f"the photo has almost no contrast ({100 * (hi - lo):.1f} % of full scale between "
+                            "the darkest and brightest pixels); check focus, light and that the tube is in view")

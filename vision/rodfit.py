@@ -1,0 +1,233 @@
+"""A smooth rod model fitted to centerline points: the tangent angle as a low-order series in arc length.
+
+    theta(v) = sum_k a_k T_k(2 v - 1),   c(v L) = c0 + L int_0^v (cos theta, sin theta) dv',   v in [0, 1]
+
+(T_k Chebyshev polynomials, v = s / L), with the curve's ends constrained onto the two measured end-face
+lines.  The tip tangent theta(1) is the model's own, not a derivative of a smoothing spline: natural end
+conditions force zero curvature at the ends and bias the tip angle (the clamp end of a cantilever carries
+the largest curvature).
+
+The fit minimizes orthogonal distances by Levenberg-Marquardt with an analytic Jacobian: every evaluation
+re-projects each point onto the curve (its foot v_i and the normal there) and the step solves the linearized
+point-to-line problem.  Huber weights keep a few stray points from pulling the curve.  The series order is chosen by
+BIC between ``min_degree`` and ``max_degree``: a slight bend needs few terms, and fewer terms make the end
+tangents far less noisy; a large-deflection elastica needs 6 to 8.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.polynomial import chebyshev as C
+
+from vision.errors import FitError
+
+_GRID = 1025  # integration nodes along the curve
+_NEFF = 2.0  # points per independent edge error (see fit_rod)
+
+
+@dataclass(frozen=True)
+class RodFit:
+    """The fitted curve.
+
+    Attributes
+    ----------
+    length : float
+        Arc length L between the two end faces (units of the input points).
+    c0 : (2,) float
+        Start point (on the start face line).
+    coef : (K + 1,) float
+        Chebyshev coefficients of theta (rad) over v = s / L in [0, 1].
+    residuals : (N,) float
+        Signed orthogonal distances of the input points to the curve.
+    s_points : (N,) float
+        Arc length of each input point's foot on the curve.
+    """
+
+    length: float
+    c0: np.ndarray
+    coef: np.ndarray
+    residuals: np.ndarray
+    s_points: np.ndarray
+
+    @property
+    def degree(self) -> int:
+        return len(self.coef) - 1
+
+    def theta(self, s):
+        """Tangent angle (rad, in the input frame's x -> y sense) at arc lengths s."""
+        return C.chebval(2.0 * np.asarray(s, float) / self.length - 1.0, self.coef)
+
+    def curve(self, n: int = _GRID):
+        """(s (n,), points (n, 2), theta (n,)) sampled evenly from 0 to L."""
+        v = np.linspace(0.0, 1.0, n)
+        th = C.chebval(2 * v - 1, self.coef)
+        g = _cumtrapz(np.column_stack([np.cos(th), np.sin(th)]), 1.0 / (n - 1))
+        return v * self.length, self.c0 + self.length * g, th
+
+    @property
+    def rms(self) -> float:
+        return float(np.sqrt(np.mean(self.residuals**2)))
+
+
+def _cumtrapz(f, h):
+    """Cumulative trapezoid integral along axis 0, starting at 0."""
+    out = np.zeros_like(f)
+    out[1:] = np.cumsum(0.5 * (f[1:] + f[:-1]), axis=0) * h
+    return out
+
+
+_V = np.linspace(0.0, 1.0, _GRID)
+_H = 1.0 / (_GRID - 1)
+
+
+def _basis(k):
+    return C.chebvander(2 * _V - 1, k)  # (GRID, k + 1)
+
+
+def _interp_rows(table, v):
+    """Linear interpolation of rows of ``table`` (GRID, ...) at fractions v (N,)."""
+    f = np.clip(v, 0.0, 1.0) * (_GRID - 1)
+    i = np.clip(f.astype(int), 0, _GRID - 2)
+    w = f - i
+    shape = (-1,) + (1,) * (table.ndim - 1)
+    return table[i] * (1 - w).reshape(shape) + table[i + 1] * w.reshape(shape)
+
+
+def _feet(points, c0, length, g, th, v):
+    """Re-project points onto the curve: Newton steps on v from the previous feet."""
+    for _ in range(3):
+        p = c0 + length * _interp_rows(g, v)
+        a = _interp_rows(th, v)
+        t = np.column_stack([np.cos(a), np.sin(a)])
+        v = np.clip(v + np.sum((points - p) * t, axis=1) / length, -0.02, 1.02)
+    return v
+
+
+def _evaluate(points, v, c0, length, coef, basis, q0, n0, q1, n1):
+    """Residuals (with feet re-projected from v) and their Jacobian at one parameter set."""
+    k = basis.shape[1] - 1
+    th = basis @ coef
+    g = _cumtrapz(np.column_stack([np.cos(th), np.sin(th)]), _H)
+    v = _feet(points, c0, length, g, th, v)
+    vc = np.clip(v, 0.0, 1.0)
+    a = _interp_rows(th, vc)
+    # beyond the ends (v outside [0, 1]) the curve continues straight along the end tangent
+    p = c0 + length * _interp_rows(g, vc) + length * (v - vc)[:, None] * np.column_stack([np.cos(a), np.sin(a)])
+    nrm = np.column_stack([-np.sin(a), np.cos(a)])
+    r = np.sum((points - p) * nrm, axis=1)
+    # d c(v) / d a_j = L int_0^v (-sin th, cos th) T_j dv'
+    nb = _cumtrapz(np.stack([-np.sin(th), np.cos(th)], 1)[:, :, None] * basis[:, None, :], _H)  # (GRID, 2, k+1)
+    j_a = -np.einsum("ni,nik->nk", nrm, length * _interp_rows(nb, vc))
+    jac = np.hstack([-nrm, -np.sum(nrm * _interp_rows(g, vc), axis=1)[:, None], j_a])
+    # end constraints: (c(0) - q0) . n0 = 0 and (c(1) - q1) . n1 = 0
+    e = np.array([(c0 - q0) @ n0, (c0 + length * g[-1] - q1) @ n1])
+    j_e = np.vstack([np.concatenate([n0, [0.0], np.zeros(k + 1)]),
+                     np.concatenate([n1, [n1 @ g[-1]], length * n1 @ nb[-1]])])
+    return v, r, jac, e, j_e
+
+
+def _huber_cost(r, e, cut, wc):
+    a = np.abs(r)
+    return float(np.sum(np.where(a <= cut, a * a, 2 * cut * a - cut * cut)) + wc * wc * np.sum(e * e))
+
+
+def _solve(points, v, c0, length, coef, q0, n0, q1, n1, huber, iters=40):
+    """Levenberg-Marquardt on (c0, L, coef), feet re-projected at every evaluation, Huber-weighted."""
+    k = len(coef) - 1
+    basis = _basis(k)
+    n = len(points)
+    wc = 10.0 * np.sqrt(n)  # each end constraint weighs like many points
+    x = np.concatenate([c0, [length], coef])
+    v, r, jac, e, j_e = _evaluate(points, v, x[:2], x[2], x[3:], basis, q0, n0, q1, n1)
+    cut = max(huber, 2.5 * 1.4826 * float(np.median(np.abs(r))))
+    cost = _huber_cost(r, e, cut, wc)
+    lam = 1e-4
+    for it in range(iters):
+        w = np.where(np.abs(r) <= cut, 1.0, cut / np.maximum(np.abs(r), 1e-300))
+        jtj = (jac * w[:, None]).T @ jac + wc * wc * j_e.T @ j_e
+        grad = (jac * w[:, None]).T @ r + wc * wc * j_e.T @ e
+        diag = np.diag(jtj).copy() + 1e-12 * np.trace(jtj)
+        while True:
+            try:
+                step = np.linalg.solve(jtj + lam * np.diag(diag), -grad)
+            except np.linalg.LinAlgError:
+                step = np.zeros_like(x)
+            xn = x + step
+            ok = xn[2] > 0
+            if ok:
+                vn, rn, jn, en, jen = _evaluate(points, v, xn[:2], xn[2], xn[3:], basis, q0, n0, q1, n1)
+                cn = _huber_cost(rn, en, cut, wc)
+                ok = np.isfinite(cn) and cn <= cost
+            if ok:
+                x, v, r, jac, e, j_e, cost = xn, vn, rn, jn, en, jen, cn
+                lam = max(lam / 4, 1e-9)
+                break
+            lam *= 8
+            if lam > 1e8:
+                break
+        if lam > 1e8 or (np.max(np.abs(step[:3])) < 1e-7 * x[2] and np.max(np.abs(step[3:])) < 1e-9):
+            break
+    return x[:2], float(x[2]), x[3:], v, r
+
+
+def fit_rod(points: np.ndarray, *, s_init: np.ndarray, length_init: float, start_line: tuple, end_line: tuple,
+            min_degree: int = 2, max_degree: int = 8, huber: float | None = None) -> RodFit:
+    """Fit the rod model to ordered centerline points between two end-face lines.
+
+    Parameters
+    ----------
+    points : (N, 2) float
+        Midpoints between the silhouette edges, ordered from the start (clamp) end.  Any length unit.
+    s_init : (N,) float
+        Initial arc length of each point from the start face.
+    length_init : float
+        Initial arc length between the faces.
+    start_line, end_line : ((2,) point, (2,) unit normal)
+        The end-face lines; the curve starts on one and ends on the other.
+    min_degree, max_degree : int
+        Range of the angle series' order; the order is chosen by BIC.
+    huber : float, optional
+        Residual size (points' unit) beyond which points are down-weighted; default 1e-3 of the length.
+
+    Raises
+    ------
+    FitError
+        Too few points, or no convergence.
+    """
+    points = np.asarray(points, float)
+    n = len(points)
+    if n < 3 * (max_degree + 3):
+        raise FitError(f"only {n} edge points along the tube; the silhouette is too short or too broken to fit")
+    q0, n0 = (np.asarray(v_, float) for v_ in start_line)
+    q1, n1 = (np.asarray(v_, float) for v_ in end_line)
+    length = float(length_init)
+    hub = float(huber) if huber is not None else 1e-3 * length
+    v = np.clip(np.asarray(s_init, float) / length, 0.0, 1.0)
+    kk = max(1, n // 20)  # chords over a twentieth of the tube: midpoints are too noisy point to point
+    i = np.arange(n)
+    d = points[np.minimum(i + kk, n - 1)] - points[np.maximum(i - kk, 0)]
+    ang = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    coef = C.chebfit(2 * v - 1, ang, min(min_degree, 3))
+    c0 = points[0] - (points[0] - q0) @ n0 * n0
+    c0 = c0 - (c0 - q0) @ n0 * n0
+    best = None
+    for k in range(min_degree, max_degree + 1):
+        start = np.concatenate([coef, np.zeros(max(0, k + 1 - len(coef)))])[: k + 1]
+        c0_k, len_k, coef_k, v_k, r_k = _solve(points, v, c0, length, start, q0, n0, q1, n1, hub)
+        if not (np.isfinite(len_k) and len_k > 0 and np.all(np.isfinite(coef_k))):
+            continue
+        rss = float(np.sum(np.minimum(r_k**2, (3 * hub) ** 2)))
+        # edge errors are correlated over several pixels (blur, pixel-grid phase), so the points carry far
+        # less independent information than their number: BIC on an effective count keeps the order honest
+        n_eff = max(n / _NEFF, 4.0 * (k + 4))
+        bic = n_eff * np.log(rss / n + 1e-300) + (k + 4) * np.log(n_eff)
+        if best is None or bic < best[0]:
+            best = (bic, c0_k, len_k, coef_k, v_k, r_k)
+        # warm start the next order from this one
+        c0, length, coef, v = c0_k, len_k, coef_k, v_k
+    if best is None:
+        raise FitError("the rod model fit did not converge; check the overlay for clutter touching the tube")
+    _, c0, length, coef, v, r = best
+    return RodFit(float(length), np.asarray(c0, float), np.asarray(coef, float), r, v * length)
