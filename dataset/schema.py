@@ -43,11 +43,12 @@ SIM_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("sim_modulus_mpa", "MPa", "float"),
     ("sim_relaxed_modulus_mpa", "MPa", "float"),
     ("sim_tau_s", "s", "float"),
+    ("sim_effective_modulus_mpa", "MPa", "float"),
 )
 
 #: Map from ``sim_*`` column to the key of the simulator's truth dict.
 SIM_TRUTH_KEYS = {"sim_modulus_mpa": "modulus_mpa", "sim_relaxed_modulus_mpa": "relaxed_modulus_mpa",
-                  "sim_tau_s": "tau_s"}
+                  "sim_tau_s": "tau_s", "sim_effective_modulus_mpa": "effective_modulus_mpa"}
 
 #: Campaign metadata keys (``dataset.load_metadata``).
 METADATA_KEYS = ("material", "printer", "operator", "schema_version", "software_version", "created_at",

@@ -129,7 +129,7 @@ class ProcedureConfig(Strict):
     #: integral gain per period on the summed error (takes up creep)
     integral_gain: float = 0.02
     #: give up if the hold band is not reached within this time after contact, s
-    settle_timeout_s: float = 30.0
+    settle_timeout_s: float = 60.0
     #: a device silent for longer than this (session clock) stops the test, s
     watchdog_s: float = 1.0
     #: where to retract to at the end, mm
@@ -145,12 +145,20 @@ class ProcedureConfig(Strict):
 
 
 class HoldConfig(Strict):
-    """Acceptance of the hold: filtered force within ``band_frac`` of the target for ``dwell_s``, and the
-    mean over the dwell within ``mean_tolerance_frac``."""
+    """Acceptance of the hold: filtered force within ``band_frac`` of the target for ``dwell_s``, the
+    mean over the dwell within ``mean_tolerance_frac``, and the creep slowed down.
+
+    ``max_creep_frac_per_s``: under a held force a viscoelastic tube keeps deflecting; the vise follows it.
+    The dwell counts only once the vise's speed over it is below this fraction of the deflection per
+    second (0 disables).  Without it the photo catches the material part-way through its creep, at a state
+    that depends on how fast the controller settled, so the same tube gives different M from run to run;
+    with it every test ends at the same point of the creep curve.
+    """
 
     band_frac: float = 0.01
     dwell_s: float = 3.0
     mean_tolerance_frac: float = 0.003
+    max_creep_frac_per_s: float = 0.001
 
 
 class MaterialConfig(Strict):

@@ -235,7 +235,7 @@ class _Run:
         c_cmd = self.backlash.carriage_mm
         last_motor = None
         first_in_band = None
-        t_hist, f_hist, ff_hist = [], [], []
+        t_hist, f_hist, ff_hist, c_hist = [], [], [], []
         cycles, t_loop0 = 0, self.now()
         while True:
             t_next = self.now() + period
@@ -243,12 +243,13 @@ class _Run:
             cycles += 1
             t = self.now()
             t_hist.append(t); f_hist.append(self.force_n); ff_hist.append(self.filtered_n)
+            c_hist.append(self.backlash.carriage_mm - contact)
             if abs(self.filtered_n - target) <= band:
                 if first_in_band is None:
                     first_in_band = t
                     self.set_phase("hold")
                     self.event(f"in band {t - t_contact:.2f} s after contact")
-                if t - first_in_band >= h.dwell_s and self._accept(t_hist, f_hist, ff_hist, t, target, band):
+                if t - first_in_band >= h.dwell_s and self._accept(t_hist, f_hist, ff_hist, c_hist, t, target, band):
                     break
             if t - t_contact > p.settle_timeout_s:
                 raise _Abort(f"no stable hold within settle_timeout_s = {p.settle_timeout_s} s after contact")
@@ -270,7 +271,7 @@ class _Run:
             self.photo = self.capture(self.s)
             self.event("photo taken" if self.photo is not None else "capture returned no photo")
 
-    def _accept(self, t_hist, f_hist, ff_hist, t, target, band) -> bool:
+    def _accept(self, t_hist, f_hist, ff_hist, c_hist, t, target, band) -> bool:
         t_arr = np.asarray(t_hist)
         # the window starts at the last sample at or before t - dwell, so it spans the whole dwell even
         # when a dropped reply left a gap
@@ -285,6 +286,12 @@ class _Run:
         mean = float(np.mean(f))
         if err > band or abs(mean - target) > self.h.mean_tolerance_frac * target:
             return False
+        if self.h.max_creep_frac_per_s > 0:
+            tw, cw = t_arr[w], np.asarray(c_hist)[w]
+            if tw[-1] - tw[0] > 0 and cw[-1] > 0:
+                rate = float(np.polyfit(tw - tw[0], cw, 1)[0])  # mm/s, least squares over the dwell
+                if abs(rate) > self.h.max_creep_frac_per_s * cw[-1]:
+                    return False
         self.hold_stats = HoldStats(mean_n=mean, max_abs_error_n=err, duration_s=float(t_arr[w][-1] - t_arr[w][0]))
         self.settle = float(t_arr[w][0] - self.t_contact)
         return True

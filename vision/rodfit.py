@@ -172,8 +172,14 @@ def _solve(points, v, c0, length, coef, q0, n0, q1, n1, huber, iters=40):
     return x[:2], float(x[2]), x[3:], v, r
 
 
+def _face_misfit(theta, normal):
+    """Angle (rad) between the tangent at angle theta and the face normal line (either orientation)."""
+    return float(np.arccos(min(1.0, abs(np.cos(theta) * normal[0] + np.sin(theta) * normal[1]))))
+
+
 def fit_rod(points: np.ndarray, *, s_init: np.ndarray, length_init: float, start_line: tuple, end_line: tuple,
-            min_degree: int = 2, max_degree: int = 8, huber: float | None = None) -> RodFit:
+            min_degree: int = 2, max_degree: int = 8, huber: float | None = None,
+            face_tolerance_rad: float = np.deg2rad(0.5)) -> RodFit:
     """Fit the rod model to ordered centerline points between two end-face lines.
 
     Parameters
@@ -190,6 +196,11 @@ def fit_rod(points: np.ndarray, *, s_init: np.ndarray, length_init: float, start
         Range of the angle series' order; the order is chosen by BIC.
     huber : float, optional
         Residual size (points' unit) beyond which points are down-weighted; default 1e-3 of the length.
+    face_tolerance_rad : float, rad
+        An order whose end tangents leave either end face more than this off square is passed over when
+        another order fits square: the faces are cut (tip) and held (jaws) square to the axis, while a
+        high order that BIC likes can swing its last degrees where only one edge is visible (the tip
+        pressing on the platform), putting the slope angle degrees off with a tiny position residual.
 
     Raises
     ------
@@ -213,6 +224,7 @@ def fit_rod(points: np.ndarray, *, s_init: np.ndarray, length_init: float, start
     c0 = points[0] - (points[0] - q0) @ n0 * n0
     c0 = c0 - (c0 - q0) @ n0 * n0
     best = None
+    best_square = None
     for k in range(min_degree, max_degree + 1):
         start = np.concatenate([coef, np.zeros(max(0, k + 1 - len(coef)))])[: k + 1]
         c0_k, len_k, coef_k, v_k, r_k = _solve(points, v, c0, length, start, q0, n0, q1, n1, hub)
@@ -225,9 +237,12 @@ def fit_rod(points: np.ndarray, *, s_init: np.ndarray, length_init: float, start
         bic = n_eff * np.log(rss / n + 1e-300) + (k + 4) * np.log(n_eff)
         if best is None or bic < best[0]:
             best = (bic, c0_k, len_k, coef_k, v_k, r_k)
+        off = max(_face_misfit(C.chebval(-1.0, coef_k), n0), _face_misfit(C.chebval(1.0, coef_k), n1))
+        if off <= face_tolerance_rad and (best_square is None or bic < best_square[0]):
+            best_square = (bic, c0_k, len_k, coef_k, v_k, r_k)
         # warm start the next order from this one
         c0, length, coef, v = c0_k, len_k, coef_k, v_k
     if best is None:
         raise FitError("the rod model fit did not converge; check the overlay for clutter touching the tube")
-    _, c0, length, coef, v, r = best
+    _, c0, length, coef, v, r = best_square if best_square is not None else best
     return RodFit(float(length), np.asarray(c0, float), np.asarray(coef, float), r, v * length)

@@ -76,19 +76,28 @@ class ElasticaOracle:
 def oracle_from_campaign(frame: pd.DataFrame, metadata: dict, *, photo_time_s=None) -> ElasticaOracle | None:
     """The simulator's true material as an oracle, or None for a campaign without ``sim_*`` columns.
 
-    Uses the median of ``sim_modulus_mpa``, ``sim_relaxed_modulus_mpa``, ``sim_tau_s`` over the ok rows, the
-    campaign's nominal load case, and ``metadata["photo_time_s"]`` when present.
+    When the campaign records the simulator's effective modulus at each photo (``sim_effective_modulus_mpa``:
+    the modulus whose elastica gives the true deflection at the true force, i.e. what the hold protocol
+    really produced), the oracle is the elastica at the median of it.  Otherwise it falls back to the creep
+    modulus of the Prony material (median of ``sim_modulus_mpa``, ``sim_relaxed_modulus_mpa``, ``sim_tau_s``)
+    at ``metadata["photo_time_s"]``.  Both use the campaign's nominal load case.
     """
     cols = ("sim_modulus_mpa", "sim_relaxed_modulus_mpa", "sim_tau_s")
     if not all(c in frame.columns for c in cols):
         return None
     ok = frame[frame["status"].astype(str) == "ok"]
+    if ok.empty:
+        return None
+    force = metadata.get("force_target_n") or float(np.median(ok["force_n"].to_numpy(dtype=float)))
+    free = metadata.get("free_length_mm") or float(np.median(ok["free_length_mm"].to_numpy(dtype=float)))
+    if "sim_effective_modulus_mpa" in ok.columns and photo_time_s is None:
+        e_eff = ok["sim_effective_modulus_mpa"].to_numpy(dtype=float)
+        if e_eff.size and np.all(np.isfinite(e_eff)):
+            return ElasticaOracle(float(np.median(e_eff)), float(force), float(free))
     vals = [ok[c].to_numpy(dtype=float) for c in cols]
     if any(v.size == 0 or not np.all(np.isfinite(v)) for v in vals):
         return None
     e0, einf, tau = (float(np.median(v)) for v in vals)
-    force = metadata.get("force_target_n") or float(np.median(ok["force_n"].to_numpy(dtype=float)))
-    free = metadata.get("free_length_mm") or float(np.median(ok["free_length_mm"].to_numpy(dtype=float)))
     t_photo = photo_time_s if photo_time_s is not None else metadata.get("photo_time_s", DEFAULT_PHOTO_TIME_S)
     return ElasticaOracle.from_material(instant_modulus_mpa=e0, relaxed_modulus_mpa=einf, tau_s=tau,
                                         force_n=float(force), free_length_mm=float(free),

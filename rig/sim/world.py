@@ -243,6 +243,7 @@ class SimWorld:
             tube, free = self.tube, self.free
             delta, force = self.deflection_mm, self.force_n
             tip = self.table.tip_angle_rad(delta)
+            f_unit = self.table.f(delta)
         thick = None if tube.thickness_mm is None else float(np.median(free.thickness_mm))
         return {
             "sample_id": self.sample_id,
@@ -259,6 +260,8 @@ class SimWorld:
             "force_n": float(force),
             "deflection_mm": float(delta),
             "tip_angle_rad": float(tip),
+            # the modulus whose elastica gives this deflection at this force: what a photo now measures
+            "effective_modulus_mpa": float(force / f_unit) if f_unit > 0 else None,
             "vise_carriage_mm": float(self.axis.carriage_mm),
             "gap_mm": float(self.config.gap_mm),
             "backlash_mm": float(self.config.axis.backlash_mm),

@@ -86,11 +86,13 @@ def test_full_simulated_campaign_with_a_stop_and_resume(tmp_path):
     assert meta["simulated"] and meta["material"] == "tpu-a" and meta["force_target_n"] == pytest.approx(0.373)
     assert np.allclose(table["force_n"], 0.373, rtol=0.01)
     assert np.isfinite(table[["phi_rad", "arc_length_mm", "metric_per_mm", "deflection_mm"]].to_numpy()).all()
-    # M falls with t at fixed D (the grid columns, and any other D shared by several tubes).  Where two
-    # walls give sections within 3 % of each other in I (thick walls: the bore hardly matters), the true
-    # difference in M is below the measurement's resolution; there M must only not rise by more than 0.5 %.
+    # M falls with t at fixed D (the grid columns, and any other D shared by several tubes).  The photo is
+    # taken at the force of that moment, which the rig holds within band_frac of the target, so M is known
+    # to about band_frac + 0.5 % (vision): where two walls give sections I closer than twice that (thick
+    # walls, where the bore hardly matters) M may not be ordered, but must not rise by more than it.
     import mechanics
 
+    resolution = config.hold.band_frac + 0.005
     shared = table.groupby("diameter_mm").filter(lambda g: len(g) > 1)
     assert shared["diameter_mm"].nunique() >= 5  # at least the five grid columns
     for d, group in shared.groupby("diameter_mm"):
@@ -98,10 +100,10 @@ def test_full_simulated_campaign_with_a_stop_and_resume(tmp_path):
         m = g["metric_per_mm"].to_numpy()
         i = mechanics.second_moment_mm4(d, g["thickness_mm"].to_numpy())
         for k in range(len(m) - 1):
-            if i[k + 1] / i[k] > 1.03:
+            if i[k + 1] / i[k] > 1 + 2 * resolution:
                 assert m[k + 1] < m[k], (d, g[["thickness_mm", "metric_per_mm"]])
             else:
-                assert m[k + 1] < m[k] * 1.005, (d, g[["thickness_mm", "metric_per_mm"]])
+                assert m[k + 1] < m[k] * (1 + resolution), (d, g[["thickness_mm", "metric_per_mm"]])
         assert m[-1] < m[0]
     # every stored test has its photo, traces and measurement
     e = dataset.load_test(out, "S01")

@@ -87,7 +87,7 @@ def test_writer_refuses_duplicates_overwrite_and_a_second_writer(tmp_path):
         CampaignWriter.create(tmp_path / "c.hdf", material="x")
 
 
-def test_stale_index_is_read_through_and_repaired(tmp_path, caplog):
+def test_stale_index_is_read_through_and_repaired(tmp_path):
     path = _campaign(tmp_path, [make_entry("S01")])
     folder = dataset.tests_dir(path)
     # what a kill between the test's rename and the index's rename leaves: a test the index does not list
