@@ -75,12 +75,14 @@ def tube_from_part(mesh, *, length_mm: float, step_mm: float = 1.0) -> mechanics
     return mechanics.Tube(float(length_mm), s, d, i)
 
 
-def demo_targets(*, free_length_mm: float = 90.0, force_n: float = 0.373, diameter_mm: float = 10.0) -> dict:
+def demo_targets(*, free_length_mm: float = 90.0, force_n: float = 0.373, diameter_mm: float = 10.0,
+                 modulus_mpa: float = 10.6) -> dict:
     """Three target bends for the demo, each the shape of a wall profile under the load case.
 
-    They are drawn as physics shapes (of a nominal 12 MPa material) so that they are reachable, and they
-    differ in where the tube should be soft: a taper (soft at the clamp), a hinge in the middle and a soft
-    tip.  The learned model of the real material then has to find the walls.
+    They are drawn as physics shapes of a material of ``modulus_mpa`` (pass the calibrated material's
+    effective modulus so that they are reachable with printable walls), and they differ in where the tube
+    should be soft: a taper (soft at the clamp), a hinge in the middle and a soft tip.  Only the curves are
+    handed to the design; it has to find the walls from the learned model.
     """
     s = np.linspace(0.0, free_length_mm, 181)
     walls = {
@@ -90,7 +92,7 @@ def demo_targets(*, free_length_mm: float = 90.0, force_n: float = 0.373, diamet
     }
     out = {}
     for name, wall in walls.items():
-        ei = 12.0 * mechanics.second_moment_mm4(diameter_mm, wall)
+        ei = modulus_mpa * mechanics.second_moment_mm4(diameter_mm, wall)
         shape = mechanics.shape_varying_section((s, ei), length_mm=free_length_mm, force_n=force_n, n_points=91)
         out[name] = shape.points_mm()
     return out

@@ -102,7 +102,9 @@ def run_demo(out, *, seed: int = 1, grid: int = 256, quiet: bool = False, rig_pa
 
     # 3-4. Designed tubes: design, hollow, load the part into the simulator, bend, photograph, verify.
     con.rule("[bold]3/4 designed tubes")
-    targets = demo_targets(free_length_mm=model.free_length_mm, force_n=model.force_n, diameter_mm=DIAMETER_MM)
+    e_model = float(model.effective_modulus_mpa(DIAMETER_MM, 2.0))
+    targets = demo_targets(free_length_mm=model.free_length_mm, force_n=model.force_n, diameter_mm=DIAMETER_MM,
+                           modulus_mpa=e_model)
     results = []
     t0 = time.monotonic()
     with open_rig(cfg) as session:

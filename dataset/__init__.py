@@ -14,10 +14,11 @@ from dataset.record import TestEntry, read_test, write_test
 from dataset.schema import SAMPLE_COLUMNS, SCHEMA_VERSION, SIM_COLUMNS
 from dataset.store import (CampaignError, CampaignWriter, list_tests, load, load_metadata, load_test,
                            rebuild_index, tests_dir)
+from dataset.verification import load_verifications, store_verification
 
 __all__ = [
     "CampaignError", "CampaignWriter", "CheckReport", "CsvError", "PlannedSample", "RowError",
     "SAMPLE_COLUMNS", "SCHEMA_VERSION", "SIM_COLUMNS", "TestEntry", "check", "export_samples", "import_csv",
-    "list_tests", "load", "load_metadata", "load_test", "make_plan", "read_import_csv", "read_plan_csv",
+    "list_tests", "load", "load_metadata", "load_test", "load_verifications", "store_verification", "make_plan", "read_import_csv", "read_plan_csv",
     "read_test", "rebuild_index", "repair", "tests_dir", "write_plan_csv", "write_test",
 ]

@@ -259,6 +259,8 @@ def measure_photo(image: np.ndarray, *, mm_per_px: float | None = None, calibrat
         Side of the image the clamp is on.
     max_degree : int
         Highest order of the rod model's tangent-angle series (the order is chosen by BIC up to it).
+        Higher orders follow sharp hinges of designed parts better but swing at the tip where only one
+        edge is clean (tried: 16 misread a D 14, t 1 tube by 57 degrees); 8 is the measured compromise.
 
     Returns
     -------

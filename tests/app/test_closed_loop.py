@@ -49,7 +49,8 @@ def _bend_part(mesh, tag):
 
 def test_part_from_mesh_reproduces_the_designed_wall(trained):
     _, model = trained
-    pts = demo_targets(free_length_mm=model.free_length_mm, force_n=model.force_n)["taper"]
+    pts = demo_targets(free_length_mm=model.free_length_mm, force_n=model.force_n,
+                       modulus_mpa=float(model.effective_modulus_mpa(10.0, 2.0)))["taper"]
     des = design_tube(model, pts, diameter_mm=10.0, method="load-aware")
     mesh, report = hollow_design(des, grid=224)
     assert report["watertight"] and mesh.is_watertight
@@ -66,7 +67,8 @@ def test_designed_tube_bends_as_designed_on_the_simulated_rig(trained, tmp_path)
     from bendlab.closed_loop import verify_design
 
     _, model = trained
-    pts = demo_targets(free_length_mm=model.free_length_mm, force_n=model.force_n)["mid-hinge"]
+    pts = demo_targets(free_length_mm=model.free_length_mm, force_n=model.force_n,
+                       modulus_mpa=float(model.effective_modulus_mpa(10.0, 2.0)))["mid-hinge"]
     results = {}
     for method in ("paper", "load-aware"):
         des = design_tube(model, pts, diameter_mm=10.0, method=method)
@@ -85,7 +87,8 @@ def test_design_tube_and_verify_cli(trained, tmp_path):
 
     root, model = trained
     runner = CliRunner()
-    pts = demo_targets(free_length_mm=model.free_length_mm, force_n=model.force_n)["soft-tip"]
+    pts = demo_targets(free_length_mm=model.free_length_mm, force_n=model.force_n,
+                       modulus_mpa=float(model.effective_modulus_mpa(10.0, 2.0)))["soft-tip"]
     save_target(tmp_path / "curve.json", pts)
     out = tmp_path / "tube"
     res = runner.invoke(app, ["design-tube", "--model", str(root / "model.json"), "--target",
@@ -104,11 +107,15 @@ def test_design_tube_and_verify_cli(trained, tmp_path):
     vision.write_image(tmp_path / "part.png", rec.photo.image)
     res = runner.invoke(app, ["verify", str(tmp_path / "part.png"), "--design", str(out / "design.json"),
                               "--mm-per-px", str(rec.photo.mm_per_px), "--json",
-                              "--report", str(tmp_path / "fig8.png")])
+                              "--report", str(tmp_path / "fig8.png"), "--campaign", str(root / "c.h5")])
     assert res.exit_code == 0, res.output
     v = json.loads(res.stdout.strip().splitlines()[-1])
     assert v["pass"] and v["max_deviation_pct"] < 1.5 and {"rms_deviation_pct"} <= set(v)
     assert (tmp_path / "fig8.png").exists()
+    stored = dataset.load_verifications(root / "c.h5")
+    assert stored[-1]["max_deviation_pct"] == pytest.approx(v["max_deviation_pct"])
+    assert stored[-1]["measurement"]["phi_deg"] > 0
+    assert dataset.check(root / "c.h5").ok
 
     # ... a photo of a different tube (8 mm uniform) is flagged, not passed
     other = mechanics.Tube.uniform(8.0, 1.5, 100.0)

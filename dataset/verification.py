@@ -1,0 +1,53 @@
+"""Verifications of printed parts (``bendlab verify --campaign``), kept with the campaign they were
+designed from.
+
+They live in the campaign's metadata under ``verifications`` (a list, newest last), written through
+:class:`dataset.store.CampaignWriter` like every other change: atomically, under the campaign's lock, with
+the index rebuilt, so a kill while storing one loses at most that one.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+from pathlib import Path
+
+from dataset.store import CampaignWriter, load_metadata
+
+
+def _plain(obj):
+    """JSON-safe copy: arrays to lists, NaN and inf to None (campaign.json must stay strict JSON)."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if hasattr(obj, "tolist"):
+        return _plain(obj.tolist())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def store_verification(path: str | Path, record: dict) -> int:
+    """Append one verification record to a campaign; returns how many the campaign now holds.
+
+    Parameters
+    ----------
+    path : path of the campaign file (``.h5``)
+    record : dict
+        What ``bendlab verify --json`` prints (``max_deviation_pct``, ``rms_deviation_pct``, ``pass``, ...),
+        plus anything JSON-able (the measurement, the design's path).
+    """
+    rec = _plain(record) | {"stored_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+    json.dumps(rec)  # refuse a record that cannot be stored before touching the campaign
+    with CampaignWriter.open(path) as writer:
+        items = list(writer.meta.get("verifications", []))
+        items.append(rec)
+        writer.update_meta(verifications=items)
+    return len(items)
+
+
+def load_verifications(path: str | Path) -> list[dict]:
+    """The verification records stored with a campaign, oldest first."""
+    return list(load_metadata(path).get("verifications", []))
