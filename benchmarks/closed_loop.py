@@ -9,13 +9,18 @@ the ratio column is paper / load-aware max deviation.  Usage:
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+# benchmarks/dataset.py and benchmarks/vision.py are named like the packages: keep this folder off the path
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [str(_HERE.parent)] + [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
-from bendlab.demo import run_demo
+import numpy as np  # noqa: E402
+
+from bendlab.demo import run_demo  # noqa: E402
 
 
 def main() -> None:

@@ -134,11 +134,18 @@ def demo_cmd(
     out: Path = typer.Option(Path("demo"), "--out", help="Report folder."),
     seed: int = typer.Option(1, "--seed", help="Seed of the campaign plan and the simulator."),
     grid: int = typer.Option(256, "--grid", help="Hollowing grid resolution."),
+    sets: list[str] = typer.Option([], "--set", help="Override a rig config key: KEY=VALUE (dotted path)."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ):
     """The end-to-end job on the simulated rig: calibrate a material, design, hollow, print, bend, verify."""
     from bendlab.demo import run_demo
+    from confkit import ConfigError
 
-    summary = run_demo(out, seed=seed, grid=grid, quiet=json_out)
+    try:
+        summary = run_demo(out, seed=seed, grid=grid, quiet=json_out, overrides=tuple(sets))
+    except (ConfigError, ValueError, OSError) as exc:
+        fail(str(exc))
     if json_out:
         print_json(summary)
+    if any(not t["pass"] for t in summary["tubes"] if t["method"] == "load-aware"):
+        raise typer.Exit(EXIT_FAILED)
