@@ -12,6 +12,7 @@ M is phi / L.
 
 from __future__ import annotations
 
+import abc
 import logging
 import warnings
 from dataclasses import asdict, dataclass
@@ -97,7 +98,7 @@ def elastica_thickness_mm(diameter_mm, metric_per_mm, *, modulus_mpa, force_n, f
     return mechanics.thickness_for_second_moment(diameter_mm, i)
 
 
-class ThicknessModel:
+class ThicknessModel(abc.ABC):
     """A learned thickness function t(D, M) for one material under one load case.
 
     Subclasses set ``method`` and implement ``_forward``, ``parameters`` and the ``fit`` / ``from_parameters``
@@ -126,17 +127,18 @@ class ThicknessModel:
         self._table = None
 
     # --- what subclasses provide -------------------------------------------------------------------------
+    @abc.abstractmethod
     def _forward(self, diameter_mm: np.ndarray, thickness_mm: np.ndarray) -> np.ndarray:
         """M (rad/mm) for 1-D arrays D, t of equal length; no checks, no clipping of t."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def parameters(self) -> dict[str, Any]:
         """The method's fitted parameters as a JSON-able dict (what ``from_parameters`` takes back)."""
-        raise NotImplementedError
 
     @classmethod
+    @abc.abstractmethod
     def from_parameters(cls, params: dict, *, envelope: Envelope, load_case: LoadCase, **kwargs) -> "ThicknessModel":
-        raise NotImplementedError
+        """Rebuild a fitted model from :meth:`parameters` (the model file's ``parameters``)."""
 
     # --- the public interface ----------------------------------------------------------------------------
     @property

@@ -34,6 +34,9 @@ def trained(tmp_path_factory):
     assert summary.n_ok == len(plan)
     df, meta = dataset.load(root / "c.h5"), dataset.load_metadata(root / "c.h5")
     model = design.models.train(df, meta, method="elastica", seed=0, cross_validated=False)
+    # the fitted modulus is the simulator's true effective modulus at the photo, within a few percent
+    true_e = float(np.median(df["sim_effective_modulus_mpa"]))
+    assert model.effective_modulus_mpa(10.0, 2.0) == pytest.approx(true_e, rel=0.03)
     model.save(root / "model.json")
     return root, model
 
