@@ -89,7 +89,8 @@ def test_full_simulated_campaign_with_a_stop_and_resume(tmp_path):
     # M falls with t at fixed D (the grid columns, and any other D shared by several tubes).  The photo is
     # taken at the force of that moment, which the rig holds within band_frac of the target, so M is known
     # to about band_frac + 0.5 % (vision): where two walls give sections I closer than twice that (thick
-    # walls, where the bore hardly matters) M may not be ordered, but must not rise by more than it.
+    # walls, where the bore hardly matters) M may not be ordered, but must not rise by more than two such
+    # errors (each of the two tubes may be off by one, in opposite directions).
     import mechanics
 
     resolution = config.hold.band_frac + 0.005
@@ -103,7 +104,7 @@ def test_full_simulated_campaign_with_a_stop_and_resume(tmp_path):
             if i[k + 1] / i[k] > 1 + 2 * resolution:
                 assert m[k + 1] < m[k], (d, g[["thickness_mm", "metric_per_mm"]])
             else:
-                assert m[k + 1] < m[k] * (1 + resolution), (d, g[["thickness_mm", "metric_per_mm"]])
+                assert m[k + 1] < m[k] * (1 + 2 * resolution), (d, g[["thickness_mm", "metric_per_mm"]])
         assert m[-1] < m[0]
     # every stored test has its photo, traces and measurement
     e = dataset.load_test(out, "S01")
