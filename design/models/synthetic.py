@@ -30,28 +30,16 @@ class SimulatedCampaign:
 
 def feasible_plan(*, seed=0, n_grid=25, n_random=20, diameter_range_mm=(6.0, 14.0), thickness_range_mm=(1.0, 6.0),
                   min_bore_mm=1.0):
-    """(D, t) of the campaign tubes (mm), grid first then random.
+    """(D, t) of the campaign tubes (mm), grid first then random: the campaign plan's own layout
+    (:func:`dataset.plan.grid_points` and :func:`dataset.plan.random_points`, seeded)."""
+    from dataset.plan import grid_points, random_points
 
-    The grid: sqrt(n_grid) diameters evenly over the range, at each the same number of walls evenly from t_min
-    to the thickest wall that keeps the bore, min(t_max, (D - bore)/2): the feasible region is a trapezoid, so
-    a rectangle would waste tubes.  The random ones are uniform over the same region (by rejection).
-    """
-    rng = np.random.default_rng(seed)
-    d0, d1 = diameter_range_mm
-    t0, t1 = thickness_range_mm
     k = int(round(np.sqrt(n_grid)))
-    ds, ts = [], []
-    for d in np.linspace(d0, d1, k):
-        hi = min(t1, (d - min_bore_mm) / 2)
-        for t in np.linspace(t0, hi, k):
-            ds.append(d)
-            ts.append(t)
-    while len(ds) < k * k + n_random:
-        d, t = rng.uniform(d0, d1), rng.uniform(t0, t1)
-        if t <= (d - min_bore_mm) / 2:
-            ds.append(round(d, 2))
-            ts.append(round(t, 2))
-    return np.array(ds), np.array(ts)
+    ranges = {"d_range_mm": diameter_range_mm, "t_range_mm": thickness_range_mm, "min_bore_mm": min_bore_mm}
+    grid = grid_points(n_d=k, n_t=k, **ranges)
+    rand = random_points(n_random, rng=np.random.default_rng(seed), avoid=grid, **ranges)
+    pts = np.vstack([grid, rand])
+    return pts[:, 0], pts[:, 1]
 
 
 def simulate_campaign(*, seed=0, n_grid=25, n_random=20, n_aborted=0, diameter_range_mm=(6.0, 14.0),
