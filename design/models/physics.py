@@ -43,7 +43,22 @@ def fit_elastica_modulus_mpa(data: TrainingData) -> float:
     return float(np.exp(res.x))
 
 
-class ElasticaModel(ThicknessModel):
+class _OneModulusModel(ThicknessModel):
+    """A physics model whose only fitted parameter is an effective modulus (MPa)."""
+
+    def __init__(self, *, modulus_mpa: float, **kwargs):
+        super().__init__(**kwargs)
+        self.modulus_mpa = float(modulus_mpa)
+
+    def parameters(self):
+        return {"modulus_mpa": self.modulus_mpa}
+
+    @classmethod
+    def from_parameters(cls, params, *, envelope, load_case, **kwargs):
+        return cls(modulus_mpa=float(params["modulus_mpa"]), envelope=envelope, load_case=load_case, **kwargs)
+
+
+class ElasticaModel(_OneModulusModel):
     """Closed-form end-loaded elastica with one fitted effective modulus; exact inverse (no table).
 
     Forward: alpha = F L^2 / (E I(D, t)), phi = elastica tip angle, M = phi / L.
@@ -54,20 +69,9 @@ class ElasticaModel(ThicknessModel):
     _tabulate = False
     _verify_clips = False  # the inverse is exact, so a raw t past a bound is an unreachable ask
 
-    def __init__(self, *, modulus_mpa: float, **kwargs):
-        super().__init__(**kwargs)
-        self.modulus_mpa = float(modulus_mpa)
-
     @classmethod
     def fit(cls, data: TrainingData, *, envelope: Envelope, load_case: LoadCase, seed: int = 0) -> "ElasticaModel":
         return cls(modulus_mpa=fit_elastica_modulus_mpa(data), envelope=envelope, load_case=load_case)
-
-    def parameters(self):
-        return {"modulus_mpa": self.modulus_mpa}
-
-    @classmethod
-    def from_parameters(cls, params, *, envelope, load_case, **kwargs):
-        return cls(modulus_mpa=float(params["modulus_mpa"]), envelope=envelope, load_case=load_case, **kwargs)
 
     def _forward(self, d, t):
         return elastica_metric_per_mm(d, t, modulus_mpa=self.modulus_mpa, force_n=self.force_n,
@@ -79,7 +83,7 @@ class ElasticaModel(ThicknessModel):
         return np.where(np.isnan(t), np.nan, np.maximum(t, 0.0))
 
 
-class EulerBernoulliModel(ThicknessModel):
+class EulerBernoulliModel(_OneModulusModel):
     """Small-deflection theory, phi = F L^2 / (2 E I), with one least-squares modulus; shown for comparison.
 
     At the rig's 5-70 degree tip angles the linear slope overstates the rotation of soft tubes (the elastica
@@ -90,10 +94,6 @@ class EulerBernoulliModel(ThicknessModel):
     _tabulate = False
     _verify_clips = False
 
-    def __init__(self, *, modulus_mpa: float, **kwargs):
-        super().__init__(**kwargs)
-        self.modulus_mpa = float(modulus_mpa)
-
     @classmethod
     def fit(cls, data, *, envelope, load_case, seed=0):
         # phi = c / E with c = F L^2 / (2 I): linear least squares in 1/E, closed form
@@ -101,13 +101,6 @@ class EulerBernoulliModel(ThicknessModel):
                                                                                      data.thickness_mm))
         inv_e = float(np.sum(c * data.phi_rad) / np.sum(c * c))
         return cls(modulus_mpa=1.0 / inv_e, envelope=envelope, load_case=load_case)
-
-    def parameters(self):
-        return {"modulus_mpa": self.modulus_mpa}
-
-    @classmethod
-    def from_parameters(cls, params, *, envelope, load_case, **kwargs):
-        return cls(modulus_mpa=float(params["modulus_mpa"]), envelope=envelope, load_case=load_case, **kwargs)
 
     def _forward(self, d, t):
         i = mechanics.second_moment_mm4(d, np.minimum(t, d / 2))
