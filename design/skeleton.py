@@ -197,16 +197,7 @@ def _chains(adj, alive):
         for nxt in sorted(adj[s]):
             if (s, nxt) in seen_edges:
                 continue
-            ch = [s, nxt]
-            seen_edges.update({(s, nxt), (nxt, s)})
-            while ch[-1] not in ends:
-                cur = ch[-1]
-                step = [j for j in adj[cur] if (cur, j) not in seen_edges]
-                if not step:
-                    break
-                seen_edges.update({(cur, step[0]), (step[0], cur)})
-                ch.append(step[0])
-            chains.append(ch)
+            chains.append(_walk(adj, seen_edges, s, nxt, stop=lambda j: j in ends))
     # what is left are closed loops of degree-2 nodes (a ring-shaped part): one closed chain each
     for s in range(len(adj)):
         if not alive[s]:
@@ -214,17 +205,22 @@ def _chains(adj, alive):
         for nxt in sorted(adj[s]):
             if (s, nxt) in seen_edges:
                 continue
-            ch = [s, nxt]
-            seen_edges.update({(s, nxt), (nxt, s)})
-            while ch[-1] != s:
-                cur = ch[-1]
-                step = [j for j in adj[cur] if (cur, j) not in seen_edges]
-                if not step:
-                    break
-                seen_edges.update({(cur, step[0]), (step[0], cur)})
-                ch.append(step[0])
-            chains.append(ch)
+            chains.append(_walk(adj, seen_edges, s, nxt, stop=lambda j, s=s: j == s))
     return chains
+
+
+def _walk(adj, seen_edges, start, nxt, *, stop):
+    """Follow unused edges from ``start`` through ``nxt`` until ``stop(node)`` or a dead end; marks the edges."""
+    ch = [start, nxt]
+    seen_edges.update({(start, nxt), (nxt, start)})
+    while not stop(ch[-1]):
+        cur = ch[-1]
+        step = [j for j in adj[cur] if (cur, j) not in seen_edges]
+        if not step:
+            break
+        seen_edges.update({(cur, step[0]), (step[0], cur)})
+        ch.append(step[0])
+    return ch
 
 
 def _smooth(p, iterations):

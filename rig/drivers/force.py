@@ -20,7 +20,20 @@ from rig.transport.modbus import ModbusLink
 _READING = re.compile(r"^\s*([-+]?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?)\s*([A-Za-z]+)\s*$")
 
 
-class ModbusForceSensor:
+class _OnSessionLink:
+    """Lifecycle of a force device whose link the session owns: closing the device leaves the link open."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """The link belongs to the session."""
+
+
+class ModbusForceSensor(_OnSessionLink):
     """Weighing transmitter on RS-485/TCP Modbus.
 
     Parameters
@@ -40,15 +53,6 @@ class ModbusForceSensor:
 
     def __repr__(self) -> str:
         return f"ModbusForceSensor({self.profile.name} on {self.link} id {self.device_id})"
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def close(self) -> None:
-        """The link belongs to the session."""
 
     def check_unit(self) -> str:
         spec = self.profile.unit
@@ -90,7 +94,7 @@ def parse_gauge_reply(line: str, *, unit: str) -> float:
     return float(m.group(1))
 
 
-class AsciiForceGauge:
+class AsciiForceGauge(_OnSessionLink):
     """Mark-10-style gauge: ``?`` -> ``0.373 N``, ``Z`` zeroes (no reply); CR out, CR LF back."""
 
     def __init__(self, link: AsciiLink, *, unit: str = "N", clock: Callable[[], float] = time.monotonic):
@@ -98,15 +102,6 @@ class AsciiForceGauge:
 
     def __repr__(self) -> str:
         return f"AsciiForceGauge({self.link.url})"
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def close(self) -> None:
-        """The link belongs to the session."""
 
     def check_unit(self) -> str:
         self.read()
