@@ -34,6 +34,14 @@ from mechanics import second_moment_mm4, shape_varying_section
 
 Method = Literal["paper", "load-aware"]
 
+#: Below this fraction of its maximum the bending moment no longer determines the wall (near the tip).
+DETERMINED_MOMENT_FRAC = 0.03
+#: Asks beyond the printable range by more than this (relative) are reported as shortfalls; smaller
+#: excursions are the curve fit's noise at the range's edge.
+SHORTFALL_FRAC = 0.01
+#: Asks beyond the range by more than this (relative) get NaN as their wanted wall (no wall gives them).
+OUT_OF_RANGE_FRAC = 1e-4
+
 
 class DesignModel(Protocol):
     """What tube design needs of a thickness model (``design.models.ThicknessModel`` satisfies it)."""
@@ -223,27 +231,29 @@ def design_tube(
         xy = curve.xy_mm(s)
         moment = force * (xy[-1, 0] - xy[:, 0])  # N mm, along the target shape
         kappa = curve.curvature_per_mm(s)
-        determined = moment > 0.03 * moment.max()
+        determined = moment > DETERMINED_MOMENT_FRAC * moment.max()
         with np.errstate(divide="ignore", invalid="ignore"):
             ei_wanted = np.where(kappa > 0, moment / kappa, np.inf)
         ei_lo, ei_hi = _stiffness(model, diameter_mm, [lo, hi])
-        wanted = _solve_wall(model, diameter_mm, np.clip(ei_wanted, ei_lo, ei_hi), lo, hi)
-        wanted = np.where((ei_wanted > ei_hi * 1.0001) | (ei_wanted < ei_lo * 0.9999), np.nan, wanted)
+        solved = _solve_wall(model, diameter_mm, np.clip(ei_wanted, ei_lo, ei_hi), lo, hi)
+        outside = (ei_wanted > ei_hi * (1 + OUT_OF_RANGE_FRAC)) | (ei_wanted < ei_lo * (1 - OUT_OF_RANGE_FRAC))
+        wanted = np.where(outside, np.nan, solved)
         with np.errstate(divide="ignore"):
             soft_ratio = ei_lo / ei_wanted
         for kind, bad, ratio in (
-            ("too-stiff", determined & (ei_wanted > ei_hi * 1.01), ei_wanted / ei_hi),
-            ("too-soft", determined & (ei_wanted < ei_lo * 0.99), soft_ratio),
+            ("too-stiff", determined & (ei_wanted > ei_hi * (1 + SHORTFALL_FRAC)), ei_wanted / ei_hi),
+            ("too-soft", determined & (ei_wanted < ei_lo * (1 - SHORTFALL_FRAC)), soft_ratio),
         ):
             for a, b in _runs(bad):
                 worst = float(np.max(ratio[a:b]))
                 shortfalls.append(Shortfall(kind, float(s[a]), float(s[b - 1]), worst))
-        thickness = np.clip(_solve_wall(model, diameter_mm, np.clip(ei_wanted, ei_lo, ei_hi), lo, hi), lo, hi)
+        thickness = np.clip(solved, lo, hi)
         last = np.flatnonzero(determined)[-1]
         if last < len(s) - 1:
             thickness[last + 1:] = thickness[last]
             notes.append(
-                f"beyond s = {s[last]:.1f} mm the bending moment is under 3 % of its maximum and the target "
+                f"beyond s = {s[last]:.1f} mm the bending moment is under {DETERMINED_MOMENT_FRAC:.0%} of its "
+                f"maximum and the target "
                 f"does not determine the wall; the wall there is held at {thickness[last]:.2f} mm"
             )
     elif method == "paper":
@@ -261,10 +271,11 @@ def design_tube(
             t_samples = model.thickness_mm(np.full_like(metric, diameter_mm), metric)
         # the model's extrapolation warnings become notes: the shortfalls below say where and by how much
         notes.extend(f"thickness model: {w.message}" for w in caught)
-        wanted_s = np.where((metric > m_soft * 1.0001) | (metric < m_stiff * 0.9999), np.nan, t_samples)
+        outside = (metric > m_soft * (1 + OUT_OF_RANGE_FRAC)) | (metric < m_stiff * (1 - OUT_OF_RANGE_FRAC))
+        wanted_s = np.where(outside, np.nan, t_samples)
         for kind, bad, ratio in (
-            ("too-stiff", metric < m_stiff * 0.99, m_stiff / np.maximum(metric, 1e-12)),
-            ("too-soft", metric > m_soft * 1.01, metric / m_soft),
+            ("too-stiff", metric < m_stiff * (1 - SHORTFALL_FRAC), m_stiff / np.maximum(metric, 1e-12)),
+            ("too-soft", metric > m_soft * (1 + SHORTFALL_FRAC), metric / m_soft),
         ):
             for a, b in _runs(bad):
                 shortfalls.append(Shortfall(kind, float(ss[a]), float(ss[b - 1]), float(np.max(ratio[a:b]))))

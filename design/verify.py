@@ -68,7 +68,7 @@ def _initial_direction(points, frac=0.05):
     p = points[:k]
     # least-squares line through the clamp point
     d = p - p[0]
-    u, _, vt = np.linalg.svd(d, full_matrices=False)
+    _, _, vt = np.linalg.svd(d, full_matrices=False)
     v = vt[0] if vt[0] @ (p[-1] - p[0]) > 0 else -vt[0]
     return np.arctan2(v[1], v[0])
 
