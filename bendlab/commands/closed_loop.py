@@ -104,7 +104,7 @@ def verify_cmd(
     try:
         doc = json.loads(design.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError) as exc:
-        fail(f"{design}: cannot read the design ({exc})")
+        fail(f"{design}: cannot read the design ({exc}); give the design.json that `bendlab design-tube` wrote")
     try:
         meas = measure_file(photo, calibration=calibration, mm_per_px=mm_per_px, clamp=clamp)
     except (ValueError, OSError, vision.VisionError) as exc:
