@@ -1,32 +1,57 @@
 """The read-only data service over a folder of campaign files: an app factory, tested in-process.
 
 URLs speak of campaigns (the stem of ``<data>/<name>.h5``) and tests (``S07.1``, or a sample id for the
-test that represents the sample), never of file paths.  Names are checked against a strict pattern and
-the resolved path must stay inside the data folder, so ``..`` or an encoded ``/`` is refused (400).
-A configured token is required on every request (``Authorization: Bearer <token>``); binding to anything
-but loopback without a token is refused at build time.
+test that represents the sample), never of file paths.  Names are checked against a strict pattern (declared
+in the OpenAPI schema), so ``..`` or an encoded ``/`` is refused (400).  Every path the service opens is
+resolved first and must stay inside the data folder: a campaign file, ``NAME.tests`` folder, test file or
+models folder that is a link to somewhere else is refused (403) and left out of listings, with a warning
+in the log.  A configured token is required on every request (``Authorization: Bearer <token>``); binding
+to anything but loopback without a token of at least :data:`MIN_PUBLIC_TOKEN_CHARS` characters is refused
+at build time.
+
+Damaged data never takes the service down: a test file that cannot be read is answered 409 (naming the
+file), left out of ``/tests`` and reported in its campaign's ``damaged`` list, and the other tests are served;
+a campaign whose metadata cannot be read is listed by ``GET /campaigns`` with an ``error`` instead.
+409 Conflict, not 5xx: the request is sound and names something that exists, but the stored state conflicts
+with answering it until the file is repaired (``bendlab dataset check --repair``); a 5xx would say the
+service is broken and invite retries that cannot help, and a 404 would say the test does not exist.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
 import ipaddress
+import logging
 import math
 import re
 import secrets
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
-from fastapi import FastAPI, HTTPException, Request
+from fastapi import FastAPI, HTTPException, Path as PathParam, Request
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 
 from confkit import Strict
-from bendlab.service.models import (CampaignMetadata, CampaignSummary, Column, ModelInfo, SampleRow,
-                                    SamplesTable, TestRecord, TestSummary, Trace)
+from bendlab.service.models import (CampaignMetadata, CampaignSummary, Column, DamagedFile, Error, ModelInfo,
+                                    SampleRow, SamplesTable, TestRecord, TestSummary, Trace)
+
+log = logging.getLogger(__name__)
 
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,99}$")
 TEST_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}(\.[0-9]{1,4})?$")
 TOKEN_ENV = "BENDLAB_TOKEN"
+#: A token guarding a public bind is the only thing between the network and the data; 16 characters of
+#: ``secrets.token_urlsafe`` are 96 bits, beyond online guessing, while a short word is not.
+MIN_PUBLIC_TOKEN_CHARS = 16
+#: What reading a damaged file raises: h5py's OSError for a truncated or garbled HDF5 file, ValueError
+#: (dataset.CampaignError and its DamagedFileError, JSONDecodeError) for bad content, KeyError and TypeError
+#: for a file missing a dataset or holding an attribute of the wrong type.
+_DAMAGE = (OSError, ValueError, KeyError, TypeError)
+_LINK_OUT = "links outside the data folder"
+_NAME_HELP = "use letters, digits, '_' and '-'"
+_TEST_HELP = "use a sample id (S07) or a test id (S07.1)"
 
 
 class ServiceSettings(Strict):
@@ -37,6 +62,30 @@ class ServiceSettings(Strict):
     host: str = "127.0.0.1"
     port: int = 8000
     token: str | None = None
+
+
+def _checked_token(settings: ServiceSettings) -> str | None:
+    """The token to require (surrounding whitespace removed), or None; refuses what cannot guard a bind."""
+    token = settings.token
+    if token is not None:
+        # HTTP strips whitespace around header values, so a token with a space at either end could never match
+        token = token.strip()
+        if not token:
+            raise ValueError("the token is empty or only whitespace: pass a real one (for example "
+                             "`python -c 'import secrets; print(secrets.token_urlsafe(16))'`)")
+        if any(not c.isprintable() or c.isspace() for c in token) or not token.isascii():
+            raise ValueError("the token holds whitespace, control or non-ASCII characters, which an "
+                             "Authorization header cannot carry: use letters, digits and punctuation")
+    if is_loopback(settings.host):
+        return token
+    if token is None:
+        raise ValueError(f"refusing to serve on {settings.host} without a token: pass --token or set "
+                         f"{TOKEN_ENV}, or bind to 127.0.0.1")
+    if len(token) < MIN_PUBLIC_TOKEN_CHARS:
+        raise ValueError(f"refusing to serve on {settings.host} with a {len(token)}-character token: a public bind "
+                         f"needs at least {MIN_PUBLIC_TOKEN_CHARS} characters so it cannot be guessed "
+                         "(`python -c 'import secrets; print(secrets.token_urlsafe(16))'` makes one)")
+    return token
 
 
 def is_loopback(host: str) -> bool:
@@ -69,93 +118,253 @@ def _jsonable(obj):
 
 
 def build_app(settings: ServiceSettings) -> FastAPI:
-    """The FastAPI app serving ``settings.data_dir`` read-only."""
+    """The FastAPI app serving ``settings.data_dir`` read-only.
+
+    Raises
+    ------
+    ValueError
+        The data folder does not exist, or the token is missing, blank or too short for a public bind.
+    """
     import dataset
     from dataset.schema import SAMPLE_COLUMNS, SIM_COLUMNS
+    from dataset.store import choose_sample_entries, read_meta, samples_frame, test_files
 
-    if not is_loopback(settings.host) and not settings.token:
-        raise ValueError(f"refusing to serve on {settings.host} without a token: pass --token or set "
-                         f"{TOKEN_ENV}, or bind to 127.0.0.1")
+    token = _checked_token(settings)
     root = Path(settings.data_dir).resolve()
     if not root.is_dir():
         raise ValueError(f"data folder {settings.data_dir} does not exist")
+    # the dataset layer reports damaged files itself once it can (dataset.damaged_files); until then the
+    # service finds them by reading each test file
+    damaged_files = getattr(dataset, "damaged_files", None)
 
     app = FastAPI(title="bendlab data service", version=_version(),
                   description="Read-only access to bend-test campaigns: metadata, samples, traces, photos.")
 
-    if settings.token:
-        expected = settings.token.encode()
+    if token:
+        expected = token.encode()
 
         @app.middleware("http")
         async def _check_token(request: Request, call_next):
             auth = request.headers.get("authorization", "")
-            given = auth[7:].encode() if auth.lower().startswith("bearer ") else b""
+            given = auth[7:].strip().encode() if auth.lower().startswith("bearer ") else b""
             if not secrets.compare_digest(given, expected):
                 return JSONResponse({"detail": "missing or wrong token: send 'Authorization: Bearer <token>'"},
                                     status_code=401, headers={"WWW-Authenticate": "Bearer"})
             return await call_next(request)
 
+    @app.exception_handler(RequestValidationError)
+    async def _refused(request: Request, exc: RequestValidationError):
+        # names are refused with 400 and one readable sentence (the schema's `pattern` says the same), not
+        # FastAPI's 422 list: a bad name is a bad request, and clients read `detail` as text everywhere
+        return JSONResponse({"detail": "; ".join(_refusal(e) for e in exc.errors())}, status_code=400)
+
+    why = {400: "A name or option refused (the detail says which and why)",
+           401: "Missing or wrong token",
+           403: "A file or folder that links outside the data folder: never served",
+           404: "No such campaign, test, trace or photo",
+           409: "The stored file is damaged (the detail names it): run `bendlab dataset check --repair`"}
+
+    def errors(*codes: int) -> dict:
+        codes = codes + ((401,) if token else ())
+        return {c: {"model": Error, "description": why[c]} for c in sorted(codes)}
+
+    name_param = PathParam(pattern=NAME_RE.pattern, max_length=100,
+                           description="Campaign name: the stem of <data>/<name>.h5")
+    test_param = PathParam(pattern=TEST_RE.pattern, max_length=69,
+                           description="Test id (S07.1) or a sample id (S07) for the test that represents it")
+
+    def inside(p: Path) -> bool:
+        return p.resolve().is_relative_to(root)
+
+    def shown(p: Path) -> str:
+        return p.relative_to(root).as_posix()
+
+    def clean(exc: Exception) -> str:
+        # a reason goes to clients: say what failed, but never where the data folder lies on the server
+        return f"{type(exc).__name__}: {exc}".replace(str(root), "<data>")
+
     def campaign_path(name: str) -> Path:
-        if not NAME_RE.match(name):
-            raise HTTPException(400, f"campaign name {name!r} refused: use letters, digits, '_' and '-'")
-        path = (root / f"{name}.h5").resolve()
-        if path.parent != root:
-            raise HTTPException(400, f"campaign name {name!r} refused: it leaves the data folder")
-        if not (dataset.tests_dir(path) / "campaign.json").is_file():
+        if not NAME_RE.fullmatch(name):
+            raise HTTPException(400, f"campaign name {name!r} refused: {_NAME_HELP}")
+        path = root / f"{name}.h5"
+        folder = dataset.tests_dir(path)
+        for p in (path, folder, folder / "campaign.json"):
+            if (p.exists() or p.is_symlink()) and not inside(p):
+                log.warning("refused campaign %r: %s %s", name, p, _LINK_OUT)
+                raise HTTPException(403, f"campaign {name!r} refused: {shown(p)} {_LINK_OUT}")
+        if not (folder / "campaign.json").is_file():
             raise HTTPException(404, f"no campaign {name!r}; GET /campaigns lists them")
         return path
 
+    def links_out(path: Path) -> list[DamagedFile]:
+        out = []
+        for p in test_files(dataset.tests_dir(path)):
+            if not inside(p):
+                log.warning("not serving %s: it %s", p, _LINK_OUT)
+                out.append(DamagedFile(file=p.name, reason=_LINK_OUT))
+        return out
+
+    def scan(path: Path) -> tuple[list, list[DamagedFile]]:
+        """The campaign's readable test entries (scalars) and the files left out, with why."""
+        entries, problems = [], []
+        for p in test_files(dataset.tests_dir(path)):
+            if not inside(p):
+                problems.append(DamagedFile(file=p.name, reason=_LINK_OUT))
+                continue
+            try:
+                entries.append(dataset.read_test(p, arrays=False))
+            except _DAMAGE as exc:
+                log.warning("not serving damaged test file %s: %s", p, exc)
+                problems.append(DamagedFile(file=p.name, reason=clean(exc)))
+        return entries, problems
+
+    def damage(path: Path, links: list[DamagedFile]) -> list[DamagedFile]:
+        if damaged_files is not None:
+            try:
+                found = [DamagedFile(file=str(f), reason=str(r).replace(str(root), "<data>"))
+                         for f, r in damaged_files(path)]
+            except _DAMAGE as exc:
+                log.warning("%s: cannot list its damaged files: %s", path, exc)
+                found = []
+            return links + [d for d in found if d.file not in {x.file for x in links}]
+        return scan(path)[1]
+
+    def stored_meta(path: Path, name: str) -> dict:
+        try:
+            return read_meta(path)
+        except _DAMAGE as exc:
+            log.warning("%s: campaign metadata unreadable: %s", path, exc)
+            raise HTTPException(409, f"campaign {name!r}: its campaign.json cannot be read ({clean(exc)}); "
+                                     "run `bendlab dataset check --repair`") from None
+
+    def metadata_of(path: Path, name: str, links: list[DamagedFile]) -> dict:
+        if not links:
+            try:
+                return dataset.load_metadata(path)
+            except _DAMAGE as exc:  # a damaged test file or campaign.json: build it from what can be read
+                log.warning("%s: reading its test files one by one: %s", path, exc)
+        meta = dict(stored_meta(path, name))
+        entries, _ = scan(path)
+        # as dataset.load_metadata derives them when the index lags: from the tests, ok ones first
+        ok = [e for e in entries if e.status == "ok"] or entries
+        if meta.get("force_target_n") is None and ok:
+            meta["force_target_n"] = ok[0].force_target_n
+        if meta.get("free_length_mm") is None and ok:
+            meta["free_length_mm"] = ok[0].free_length_mm
+        meta["updated_at"] = max([meta.get("created_at", "")] + [e.finished_at for e in entries if e.finished_at])
+        return meta
+
+    def table_of(path: Path, name: str, links: list[DamagedFile]):
+        if not links:
+            try:
+                return dataset.load(path)
+            except _DAMAGE as exc:
+                log.warning("%s: reading its test files one by one: %s", path, exc)
+        meta = stored_meta(path, name)
+        entries, _ = scan(path)
+        return samples_frame(entries, simulated=bool(meta.get("simulated")), order=meta.get("plan", ()))
+
     def test_entry(name: str, test_id: str, *, arrays: bool):
         path = campaign_path(name)
-        if not TEST_RE.match(test_id):
-            raise HTTPException(400, f"test id {test_id!r} refused: use a sample id (S07) or a test id (S07.1)")
-        try:
-            return dataset.load_test(path, test_id, arrays=arrays)
-        except KeyError:
+        if not TEST_RE.fullmatch(test_id):
+            raise HTTPException(400, f"test id {test_id!r} refused: {_TEST_HELP}")
+        folder = dataset.tests_dir(path)
+        if "." in test_id:
+            target = folder / f"{test_id}.h5"
+        else:
+            entries, problems = scan(path)
+            chosen = choose_sample_entries(entries).get(test_id)
+            if chosen is None:
+                mine = [d for d in problems if d.file.startswith(f"{test_id}.")]
+                if mine:
+                    raise HTTPException(403 if all(d.reason == _LINK_OUT for d in mine) else 409,
+                                        f"sample {test_id!r} of campaign {name!r}: no test file can be served ("
+                                        + "; ".join(f"{d.file}: {d.reason}" for d in mine) + ")")
+                raise HTTPException(404, f"no test of sample {test_id!r} in campaign {name!r}; "
+                                         f"GET /campaigns/{name}/tests lists them")
+            target = folder / chosen.file_name
+        if not (target.is_file() or target.is_symlink()):
             raise HTTPException(404, f"no test {test_id!r} in campaign {name!r}; "
-                                     f"GET /campaigns/{name}/tests lists them") from None
+                                     f"GET /campaigns/{name}/tests lists them")
+        if not inside(target):
+            log.warning("refused test %s of campaign %r: %s %s", test_id, name, target, _LINK_OUT)
+            raise HTTPException(403, f"test {test_id!r} of campaign {name!r} refused: its file {shown(target)} "
+                                     f"{_LINK_OUT}")
+        try:
+            return dataset.read_test(target, arrays=arrays)
+        except _DAMAGE as exc:
+            log.warning("refused damaged test file %s: %s", target, exc)
+            raise HTTPException(409, f"test {test_id!r} of campaign {name!r}: its file {shown(target)} is damaged "
+                                     f"({clean(exc)}); run `bendlab dataset check --repair`") from None
 
-    @app.get("/campaigns", response_model=list[CampaignSummary], summary="List the campaigns")
+    @app.get("/campaigns", response_model=list[CampaignSummary], summary="List the campaigns",
+             responses=errors())
     def list_campaigns():
         out = []
         for p in sorted(root.glob("*.h5")):
-            if not NAME_RE.match(p.stem) or not (dataset.tests_dir(p) / "campaign.json").is_file():
+            if not NAME_RE.fullmatch(p.stem):
                 continue
-            meta = dataset.load_metadata(p)
-            table = dataset.load(p)
-            out.append(CampaignSummary(name=p.stem, material=meta["material"], simulated=bool(meta["simulated"]),
-                                       n_samples=len(table), n_ok=int((table["status"] == "ok").sum()),
-                                       updated_at=meta["updated_at"]))
+            try:
+                path = campaign_path(p.stem)
+            except HTTPException:  # not a campaign (404), or one that links out (403, warned): not listed
+                continue
+            try:
+                links = links_out(path)
+                meta = metadata_of(path, p.stem, links)
+                table = table_of(path, p.stem, links)
+                out.append(CampaignSummary(name=p.stem, material=meta["material"],
+                                           simulated=bool(meta["simulated"]), n_samples=len(table),
+                                           n_ok=int((table["status"] == "ok").sum()), updated_at=meta["updated_at"],
+                                           damaged=damage(path, links)))
+            except (HTTPException, *_DAMAGE) as exc:
+                reason = exc.detail if isinstance(exc, HTTPException) else clean(exc)
+                log.warning("campaign %s listed as damaged: %s", p.stem, reason)
+                out.append(CampaignSummary(name=p.stem, material=None, simulated=None, n_samples=None, n_ok=None,
+                                           updated_at=None, error=reason))
         return out
 
-    @app.get("/campaigns/{name}", response_model=CampaignMetadata, summary="A campaign's metadata")
-    def campaign_metadata(name: str):
-        meta = dataset.load_metadata(campaign_path(name))
-        return CampaignMetadata(name=name, plan=list(meta.get("plan", [])),
-                                **{k: _finite(meta.get(k)) for k in CampaignMetadata.model_fields
-                                   if k not in ("name", "plan")})
-
-    @app.get("/campaigns/{name}/samples", response_model=SamplesTable, summary="The samples table (JSON)")
-    def samples(name: str):
+    @app.get("/campaigns/{name}", response_model=CampaignMetadata, summary="A campaign's metadata",
+             responses=errors(400, 403, 404, 409))
+    def campaign_metadata(name: str = name_param):
         path = campaign_path(name)
-        table = dataset.load(path)
+        links = links_out(path)
+        meta = metadata_of(path, name, links)
+        return CampaignMetadata(name=name, plan=list(meta.get("plan", [])), damaged=damage(path, links),
+                                **{k: _finite(meta.get(k)) for k in CampaignMetadata.model_fields
+                                   if k not in ("name", "plan", "damaged")})
+
+    @app.get("/campaigns/{name}/samples", response_model=SamplesTable, summary="The samples table (JSON)",
+             responses=errors(400, 403, 404, 409))
+    def samples(name: str = name_param):
+        path = campaign_path(name)
+        table = table_of(path, name, links_out(path))
         units = {c: u for c, u, _ in SAMPLE_COLUMNS + SIM_COLUMNS}
         rows = [SampleRow(**_jsonable(r)) for r in table.to_dict(orient="records")]
         return SamplesTable(campaign=name, columns=[Column(name=c, unit=units[c]) for c in table.columns], rows=rows)
 
-    @app.get("/campaigns/{name}/samples.csv", summary="The samples table (CSV)",
-             response_class=Response, responses={200: {"content": {"text/csv": {}}}})
-    def samples_csv(name: str):
-        table = dataset.load(campaign_path(name))
+    @app.get("/campaigns/{name}/samples.csv", summary="The samples table (CSV)", response_class=Response,
+             responses={200: {"content": {"text/csv": {"schema": {"type": "string"}}}, "description": "CSV"},
+                        **errors(400, 403, 404, 409)})
+    def samples_csv(name: str = name_param):
+        path = campaign_path(name)
+        table = table_of(path, name, links_out(path))
         return Response(table.to_csv(index=False), media_type="text/csv",
                         headers={"Content-Disposition": f'attachment; filename="{name}-samples.csv"'})
 
-    @app.get("/campaigns/{name}/tests", response_model=list[TestSummary], summary="Every stored test (attempt)")
-    def tests(name: str):
-        return [TestSummary(**_jsonable(r)) for r in dataset.list_tests(campaign_path(name)).to_dict(orient="records")]
+    @app.get("/campaigns/{name}/tests", response_model=list[TestSummary],
+             summary="Every stored test (attempt); damaged files are left out (the campaign's `damaged` names them)",
+             responses=errors(400, 403, 404, 409))
+    def tests(name: str = name_param):
+        path = campaign_path(name)
+        entries, _ = scan(path)
+        return [TestSummary(test_id=e.test_id, sample_id=e.sample_id, attempt=e.attempt, status=e.status,
+                            reason=e.reason, interrupted=e.interrupted, started_at=e.started_at,
+                            finished_at=e.finished_at)
+                for e in sorted(entries, key=lambda e: (e.sample_id, e.attempt))]
 
-    @app.get("/campaigns/{name}/tests/{test_id}", response_model=TestRecord, summary="One test's record")
-    def test_record(name: str, test_id: str):
+    @app.get("/campaigns/{name}/tests/{test_id}", response_model=TestRecord, summary="One test's record",
+             responses=errors(400, 403, 404, 409))
+    def test_record(name: str = name_param, test_id: str = test_param):
         e = test_entry(name, test_id, arrays=True)
         base = f"/campaigns/{name}/tests/{e.test_id}"
         links = {"trace": f"{base}/trace"}
@@ -176,8 +385,9 @@ def build_app(settings: ServiceSettings) -> FastAPI:
 
     @app.get("/campaigns/{name}/tests/{test_id}/trace", response_model=Trace,
              summary="Force and position against time (JSON; ?format=csv for CSV)",
-             responses={200: {"content": {"text/csv": {}}}})
-    def trace(name: str, test_id: str, format: str = "json"):
+             responses={200: {"content": {"text/csv": {"schema": {"type": "string"}}}},
+                        **errors(400, 403, 404, 409)})
+    def trace(name: str = name_param, test_id: str = test_param, format: Literal["json", "csv"] = "json"):
         e = test_entry(name, test_id, arrays=True)
         if not e.traces:
             raise HTTPException(404, f"test {e.test_id} has no traces (imported bench data)")
@@ -189,15 +399,16 @@ def build_app(settings: ServiceSettings) -> FastAPI:
                       for t, f, x, p in zip(tr["time_s"].tolist(), tr["force_n"].tolist(),
                                             tr["position_mm"].tolist(), phase.tolist())]
             return Response("\n".join(lines) + "\n", media_type="text/csv")
-        if format != "json":
-            raise HTTPException(400, f"format {format!r}: use json or csv")
         return Trace(test_id=e.test_id, units={"time_s": "s", "force_n": "N", "position_mm": "mm", "phase": ""},
                      phase_names=list(e.phase_names), phase=phase.tolist(),
                      **{k: v.astype(float).tolist() for k, v in tr.items()})
 
+    png = {200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
+                 "description": "PNG"}}
+
     @app.get("/campaigns/{name}/tests/{test_id}/photo.png", summary="The raw photo (PNG, 8 or 16 bit)",
-             response_class=Response, responses={200: {"content": {"image/png": {}}}})
-    def photo(name: str, test_id: str):
+             response_class=Response, responses={**png, **errors(400, 403, 404, 409)})
+    def photo(name: str = name_param, test_id: str = test_param):
         from bendlab.service.images import png_bytes
 
         e = test_entry(name, test_id, arrays=True)
@@ -207,8 +418,8 @@ def build_app(settings: ServiceSettings) -> FastAPI:
 
     @app.get("/campaigns/{name}/tests/{test_id}/overlay.png",
              summary="The photo with the measured centerline drawn on it (PNG, 8 bit)",
-             response_class=Response, responses={200: {"content": {"image/png": {}}}})
-    def overlay(name: str, test_id: str):
+             response_class=Response, responses={**png, **errors(400, 403, 404, 409)})
+    def overlay(name: str = name_param, test_id: str = test_param):
         from bendlab.service.images import overlay_png
 
         e = test_entry(name, test_id, arrays=True)
@@ -216,18 +427,61 @@ def build_app(settings: ServiceSettings) -> FastAPI:
             raise HTTPException(404, f"test {e.test_id} has no photo")
         return Response(overlay_png(e.photo, e.vision), media_type="image/png")
 
-    @app.get("/models", response_model=list[ModelInfo], summary="Trained model files in <data>/models")
+    @app.get("/models", response_model=list[ModelInfo], summary="Trained model files in <data>/models",
+             responses=errors(403))
     def models():
         folder = root / "models"
+        if folder.is_symlink() and not inside(folder):
+            log.warning("refused the models folder %s: it %s", folder, _LINK_OUT)
+            raise HTTPException(403, f"the models folder {_LINK_OUT}: it is not served")
         if not folder.is_dir():
             return []
-        return [ModelInfo(name=p.name, size_bytes=p.stat().st_size,
-                          modified_at=_dt.datetime.fromtimestamp(p.stat().st_mtime, _dt.timezone.utc)
-                          .isoformat(timespec="seconds"))
-                for p in sorted(folder.iterdir()) if p.is_file() and not p.name.startswith(".")]
+        out = []
+        for p in sorted(folder.iterdir()):
+            if p.name.startswith(".") or not p.is_file():
+                continue
+            if not inside(p):
+                log.warning("not listing model file %s: it %s", p, _LINK_OUT)
+                continue
+            st = p.stat()
+            out.append(ModelInfo(name=p.name, size_bytes=st.st_size,
+                                 modified_at=_dt.datetime.fromtimestamp(st.st_mtime, _dt.timezone.utc)
+                                 .isoformat(timespec="seconds")))
+        return out
 
+    schema_of = app.openapi
+
+    def openapi() -> dict:
+        if app.openapi_schema is None:
+            schema = schema_of()
+            # validation errors are answered 400 (above), never 422: say so in the schema too
+            for item in schema.get("paths", {}).values():
+                for op in item.values():
+                    op.get("responses", {}).pop("422", None)
+            comps = schema.setdefault("components", {})
+            for unused in ("HTTPValidationError", "ValidationError"):
+                comps.get("schemas", {}).pop(unused, None)
+            if token:
+                comps["securitySchemes"] = {"bearer": {"type": "http", "scheme": "bearer"}}
+                schema["security"] = [{"bearer": []}]
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi
     return app
 
+
+def _refusal(error: dict) -> str:
+    """One validation error as a sentence: the campaign and test names get their own advice."""
+    where = error.get("loc", ())[-1] if error.get("loc") else "request"
+    given = error.get("input")
+    if where == "name":
+        return f"campaign name {given!r} refused: {_NAME_HELP}"
+    if where == "test_id":
+        return f"test id {given!r} refused: {_TEST_HELP}"
+    if where == "format":
+        return f"format {given!r} refused: use json or csv"
+    return f"{where} {given!r} refused: {error.get('msg', 'invalid')}"
 
 def _version() -> str:
     from bendlab import __version__

@@ -9,13 +9,31 @@ class _Out(BaseModel):
     model_config = ConfigDict(frozen=True)
 
 
+class Error(_Out):
+    """Every refusal: 400 bad name, 401 token, 403 a link out of the data folder, 404 unknown, 409 damaged."""
+
+    detail: str
+
+
+class DamagedFile(_Out):
+    """A test file the service cannot serve: damaged (truncated, unreadable) or linking out of the folder."""
+
+    file: str
+    reason: str
+
+
 class CampaignSummary(_Out):
+    """One campaign of ``GET /campaigns``.  A campaign whose metadata cannot be read is still listed, with
+    ``error`` saying why and the figures null, so one damaged campaign never hides the others."""
+
     name: str
-    material: str
-    simulated: bool
-    n_samples: int
-    n_ok: int
-    updated_at: str
+    material: str | None
+    simulated: bool | None
+    n_samples: int | None
+    n_ok: int | None
+    updated_at: str | None
+    damaged: list[DamagedFile] = []
+    error: str | None = None
 
 
 class CampaignMetadata(_Out):
@@ -31,6 +49,7 @@ class CampaignMetadata(_Out):
     free_length_mm: float | None
     simulated: bool
     plan: list[str]
+    damaged: list[DamagedFile] = []
 
 
 class Column(_Out):

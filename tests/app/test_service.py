@@ -140,11 +140,11 @@ def test_encoded_slashes_never_reach_a_handler(client, url):
 
 
 def test_token_is_checked_on_every_request(data_dir):
-    c = TestClient(build_app(ServiceSettings(data_dir=str(data_dir), host="0.0.0.0", token="s3cret")))
+    c = TestClient(build_app(ServiceSettings(data_dir=str(data_dir), host="0.0.0.0", token="s3cret-s3cret-s3cret")))
     for url in ("/campaigns", "/campaigns/tpu-a/samples", "/openapi.json"):
         assert c.get(url).status_code == 401
         assert c.get(url, headers={"Authorization": "Bearer wrong"}).status_code == 401
-        assert c.get(url, headers={"Authorization": "Bearer s3cret"}).status_code == 200
+        assert c.get(url, headers={"Authorization": "Bearer s3cret-s3cret-s3cret"}).status_code == 200
     with pytest.raises(ValueError, match="without a token"):
         build_app(ServiceSettings(data_dir=str(data_dir), host="0.0.0.0"))
 
