@@ -16,19 +16,37 @@ def armadillo():
     return mesh, skeletonize(mesh, samples=60)
 
 
-def _junction_groups(skel, min_tips, max_len_mm=25.0):
-    """Junctions with at least ``min_tips`` short terminal branches (claws, toes, fingers) hanging from them."""
+def _junction_groups(skel, min_tips, max_len_mm=25.0, palm_mm=12.0):
+    """Junctions with at least ``min_tips`` short terminal branches (claws, toes, fingers) hanging from them.
+
+    Returns the groups' first junctions and every junction of the groups.  Junctions joined by a
+    non-terminal branch shorter than ``palm_mm`` count as one:
+    MSLS's threads race on one random stream, and in about one run in five a hand's claws hang from two
+    junctions 7-10 mm apart across the palm instead of from one.
+    """
     from collections import Counter
 
-    c = Counter(b.start_node for b in skel.branches if b.terminal and b.length_mm < max_len_mm)
-    return [n for n, k in c.items() if k >= min_tips]
+    parent = {}
+
+    def find(n):
+        while parent.get(n, n) != n:
+            n = parent[n]
+        return n
+
+    for b in skel.branches:
+        if not b.terminal and b.length_mm < palm_mm:
+            parent[find(b.end_node)] = find(b.start_node)
+    c = Counter(find(b.start_node) for b in skel.branches if b.terminal and b.length_mm < max_len_mm)
+    roots = [n for n, k in c.items() if k >= min_tips]
+    members = {n for b in skel.branches for n in (b.start_node, b.end_node) if find(n) in roots}
+    return roots, members
 
 
 def test_armadillo_has_arms_legs_head_and_tail(armadillo):
     mesh, skel = armadillo
     lo, hi = mesh.bounds
     # four limbs end in clawed hands and feet: four junctions with >= 3 claws each
-    groups = _junction_groups(skel, 3)
+    groups, members = _junction_groups(skel, 3)
     assert len(groups) == 4
     pos = skel.nodes_mm[groups]
     # two high (hands) and two low (feet), one on each side of the body each
@@ -38,10 +56,10 @@ def test_armadillo_has_arms_legs_head_and_tail(armadillo):
     for sel in (y > 0.6, y < 0.2):
         assert np.sign(pos[sel, 0] - cx).tolist() in ([1.0, -1.0], [-1.0, 1.0])
     # the limbs themselves are long branches from the body to those junctions
-    limbs = [b for b in skel.branches if b.end_node in groups or b.start_node in groups]
+    limbs = [b for b in skel.branches if (b.end_node in members) != (b.start_node in members)]
     assert len(limbs) >= 4 and min(b.length_mm for b in limbs[:4]) > 30.0
     # head, ears and tail: long branches ending in a tip, hanging from the body rather than a hand or foot
-    body = [b for b in skel.branches if b.terminal and b.length_mm > 30.0 and b.start_node not in groups]
+    body = [b for b in skel.branches if b.terminal and b.length_mm > 30.0 and b.start_node not in members]
     assert len(body) >= 3
     # every sample is inside the mesh and its plane normal is a unit tangent
     import igl
@@ -66,7 +84,7 @@ def test_hand_has_five_fingers_and_a_wrist():
 def test_lizard_has_four_legs_head_and_tail():
     mesh, _ = load_mesh(MESHES / "lizard_12k.obj", scale_to=120.0, repair=True)
     skel = skeletonize(mesh, samples=80)
-    feet = _junction_groups(skel, 3)  # toes
+    feet, _ = _junction_groups(skel, 3)  # toes
     assert len(feet) == 4
     long_tips = [b for b in skel.branches if b.terminal and b.length_mm > 50.0]
     assert len(long_tips) == 2  # head and tail
