@@ -10,6 +10,16 @@ and aborted tests are always stored, with their status and reason; an attempt cu
 failure of the sample.  A set-up fault (:data:`SETUP_FAULTS`: the force sensor's polarity) stops the campaign
 after storing its test, whatever the failure policy: every later sample would fail the same way.
 
+An attempt *reaches the tube* when the bend test starts on it: the tube is in the rig (loaded into the
+simulator, or the operator answered the "insert" prompt) and :func:`rig.procedure.run_bend_test` is called.
+From there on the vise may move with the tube in it, and the attempt is stored and counts, whatever its end
+(the procedure returns a record for every abort).  Before that point nothing happened to the tube, so an
+attempt that ends there is not a test of the sample: nothing is stored, the sample stays to do, and the
+campaign stops (:class:`OperatorAbort` -- the operator's prompt got no answer, or Ctrl-C at it -- ends it
+as aborted by the operator; any other error there, as a set-up problem that the next sample would hit too).
+Stored tests that never reached the tube (campaigns written before this rule stored an unanswered prompt as a
+failed test) do not count either: see :func:`reached_tube`.
+
 Photos are measured with what the rig config says about its camera (:class:`PhotoMeasurer`): its scale or
 calibration and, on a cluttered bench, its empty-rig photo, both loaded once per campaign.
 """
@@ -32,6 +42,20 @@ from dataset import CampaignWriter, PlannedSample, TestEntry
 log = logging.getLogger(__name__)
 
 OnFailure = Literal["retry", "skip", "ask"]
+
+
+class OperatorAbort(Exception):
+    """The operator did not answer a prompt of the campaign (end of input, stdin not a terminal, Ctrl-C at the
+    prompt): the campaign stops as aborted by the operator.  Raised by the ``insert`` and ``ask`` callbacks;
+    the message says what happened."""
+
+
+class _NotStarted(Exception):
+    """An attempt that ended before it reached the tube (see the module docstring); nothing is stored."""
+
+    def __init__(self, reason: str, *, by_operator: bool):
+        super().__init__(reason)
+        self.by_operator = by_operator
 #: What the operator answers after a failed test.
 Decision = Literal["retry", "skip", "stop"]
 
@@ -57,7 +81,9 @@ SETUP_FAULTS = ("polarity",)
 @dataclass(frozen=True)
 class CampaignSummary:
     """How a campaign run ended.  ``stopped``: the operator stopped it, or a set-up fault did (resume to go
-    on); ``stop_reason`` says why when it was not the operator."""
+    on); ``stop_reason`` says why when it was not the operator's Ctrl-C during a test.
+    ``aborted_by_operator``: a prompt of the campaign got no answer (:class:`OperatorAbort`); the attempt it
+    was asked for was not stored and its sample is still to do."""
 
     path: str
     n_planned: int
@@ -68,19 +94,38 @@ class CampaignSummary:
     stopped: bool
     wall_s: float
     stop_reason: str = ""
+    aborted_by_operator: bool = False
 
     def to_json_dict(self) -> dict:
         return dataclasses.asdict(self)
 
 
+def reached_tube(entry: TestEntry) -> bool:
+    """Whether a stored test reached the tube (see the module docstring).
+
+    Every attempt that reached the tube is stored with its free length (the rig's clamp gives it, also when
+    the test aborted at once); only an attempt that failed before the bend test started has none: campaigns
+    written before such attempts were left unstored recorded an unanswered operator prompt this way (reason
+    "Abort: ").  Those are not tests of the sample.
+
+    >>> ok = dict(sample_id="S01", attempt=1, diameter_mm=6.0, thickness_mm=1.0, length_mm=100.0)
+    >>> reached_tube(TestEntry(**ok, status="failed", reason="Abort: ", free_length_mm=math.nan))
+    False
+    >>> reached_tube(TestEntry(**ok, status="aborted", reason="force ceiling", free_length_mm=90.0))
+    True
+    """
+    return entry.status == "ok" or not math.isnan(entry.free_length_mm)
+
+
 def sample_state(entries: Iterable[TestEntry], skipped: Iterable[str]) -> dict[str, dict]:
-    """Per sample: ``ok`` (has an ok test), ``failures`` (failed/aborted, not interrupted), ``skipped``."""
+    """Per sample: ``ok`` (has an ok test), ``failures`` (failed/aborted tests that reached the tube, not
+    interrupted), ``skipped``."""
     state: dict[str, dict] = {}
     skipped = set(skipped)
     for e in entries:
         s = state.setdefault(e.sample_id, {"ok": False, "failures": 0, "skipped": False})
         s["ok"] |= e.status == "ok"
-        s["failures"] += e.status != "ok" and not e.interrupted
+        s["failures"] += e.status != "ok" and not e.interrupted and reached_tube(e)
     for sid in skipped:
         state.setdefault(sid, {"ok": False, "failures": 0, "skipped": False})["skipped"] = True
     return state
@@ -104,6 +149,13 @@ def pending_samples(plan: list[PlannedSample], entries: Iterable[TestEntry], *, 
     >>> [s.sample_id for s in pending_samples(plan, [test("S01"), *failed_thrice], max_attempts=3)]
     ['S03']
     >>> [s.sample_id for s in pending_samples(plan, [test("S01", "aborted", 1, interrupted=True)])]
+    ['S01', 'S02', 'S03']
+
+    Attempts that never reached the tube (no free length: an unanswered prompt stored by an older campaign)
+    leave the sample to do:
+
+    >>> never = [dataclasses.replace(test("S01", "failed", k), free_length_mm=math.nan) for k in (1, 2, 3)]
+    >>> [s.sample_id for s in pending_samples(plan, never)]
     ['S01', 'S02', 'S03']
     """
     state = sample_state(entries, skipped)
@@ -298,12 +350,18 @@ def _record_notes(sample: PlannedSample, record) -> dict:
     return notes
 
 
-def failed_entry(sample: PlannedSample, attempt: int, reason: str, *, started_at: str) -> TestEntry:
-    """An attempt that ended in an exception before the rig produced a record."""
+def failed_entry(sample: PlannedSample, attempt: int, reason: str, *, started_at: str,
+                 clamp_length_mm: float) -> TestEntry:
+    """An attempt that reached the tube but ended in an exception before the rig produced a record.
+
+    Its free length is the planned tube's length less the clamp's (``vise.clamp_length_mm``): the tube was
+    in the rig, and a stored test without a free length is one that never reached the tube
+    (:func:`reached_tube`).
+    """
     return TestEntry(sample_id=sample.sample_id, attempt=attempt, status="failed", reason=reason,
                      diameter_mm=sample.diameter_mm, thickness_mm=sample.thickness_mm,
-                     length_mm=sample.length_mm, free_length_mm=math.nan, started_at=started_at,
-                     finished_at=dataset.store._utc_now())
+                     length_mm=sample.length_mm, free_length_mm=float(sample.length_mm - clamp_length_mm),
+                     started_at=started_at, finished_at=dataset.store._utc_now())
 
 
 @dataclass(frozen=True)
@@ -426,14 +484,16 @@ def run_campaign(plan: list[PlannedSample], *, rig_config, out: str | Path, on_f
         Progress display.
     insert : callable, optional
         Called before each test on a real rig to have the operator insert the tube; on the simulator the
-        tube is loaded automatically.
+        tube is loaded automatically.  It (and ``ask``) raises :class:`OperatorAbort` when the operator's
+        prompt gets no answer: the campaign stops, ``aborted_by_operator``, and the attempt is not stored.
     slope_check : bool
         Fail (and so retry or skip) a test whose photo slope disagrees with the vise deflection
         (:func:`slope_mismatch`), instead of storing a wrong measurement as ok.
 
     A test aborted by a set-up fault (:data:`SETUP_FAULTS`), or photos that cannot match the configured
     empty-rig photo, stop the campaign after that test is stored: ``stopped`` with the reason in
-    ``stop_reason``.
+    ``stop_reason``.  An attempt that fails before it reaches the tube (an error loading or inserting it)
+    stops the campaign too, with nothing stored for it (the module docstring says why).
 
     Raises
     ------
@@ -453,6 +513,7 @@ def run_campaign(plan: list[PlannedSample], *, rig_config, out: str | Path, on_f
     n_run = 0
     stopped = False
     stop_reason = ""
+    by_operator = False
     with open_campaign(out, plan, simulated=rig_config.sim is not None, operator=operator,
                        printer=printer) as writer:
         skipped = dict(writer.meta.get("skipped", {}))
@@ -468,9 +529,18 @@ def run_campaign(plan: list[PlannedSample], *, rig_config, out: str | Path, on_f
                     attempt = writer.next_attempt(sample.sample_id)
                     if reporter:
                         reporter.sample_started(sample, attempt)
-                    entry, fault = _one_test(session, sample, attempt, stop=stop, reporter=reporter,
-                                             insert=insert, run_bend_test=run_bend_test, mechanics=mechanics,
-                                             measurer=measurer, slope_check=slope_check)
+                    try:
+                        entry, fault = _one_test(session, sample, attempt, stop=stop, reporter=reporter,
+                                                 insert=insert, run_bend_test=run_bend_test, mechanics=mechanics,
+                                                 measurer=measurer, slope_check=slope_check)
+                    except _NotStarted as exc:
+                        stopped, by_operator = True, exc.by_operator
+                        stop_reason = (f"{'aborted by the operator' if by_operator else 'stopped'} at "
+                                       f"{sample.sample_id}.{attempt}, before it reached the tube: {exc}. Nothing "
+                                       f"was stored for it and {sample.sample_id} is still to do: run the same "
+                                       "command again to resume")
+                        log.info("%s", stop_reason)  # the caller reports it (the summary's stop_reason)
+                        break
                     writer.add_test(entry)
                     n_run += 1
                     if entry.interrupted or stop.is_set() or fault:
@@ -483,8 +553,14 @@ def run_campaign(plan: list[PlannedSample], *, rig_config, out: str | Path, on_f
                             reporter.sample_finished(entry, done=False)
                         break
                     failures = sample_state(writer.entries(), skipped)[sample.sample_id]["failures"]
-                    decision = decide(entry, failures=failures, on_failure=on_failure, max_attempts=max_attempts,
-                                      ask=(lambda e, s=sample: ask(s, e)) if ask else None)
+                    try:
+                        decision = decide(entry, failures=failures, on_failure=on_failure,
+                                          max_attempts=max_attempts, ask=(lambda e, s=sample: ask(s, e)) if ask else None)
+                    except OperatorAbort as exc:  # the test is stored; what to do next was not answered
+                        decision, by_operator = "stop", True
+                        stop_reason = (f"aborted by the operator after {entry.test_id}: {exc}. The test is stored; "
+                                       "run the same command again to resume")
+                        log.info("%s", stop_reason)
                     if decision == "skip":
                         skipped[sample.sample_id] = entry.reason
                         writer.update_meta(skipped=skipped)
@@ -504,26 +580,42 @@ def run_campaign(plan: list[PlannedSample], *, rig_config, out: str | Path, on_f
         n_skipped=sum(1 for k, s in state.items() if k in ids and not s["ok"] and k not in
                       {p.sample_id for p in remaining}),
         n_pending=len(remaining), n_tests_run=n_run, stopped=stopped, wall_s=time.monotonic() - t0,
-        stop_reason=stop_reason)
+        stop_reason=stop_reason, aborted_by_operator=by_operator)
 
 
 def _one_test(session, sample: PlannedSample, attempt: int, *, stop, reporter, insert, run_bend_test,
               mechanics, measurer: PhotoMeasurer, slope_check: bool = True) -> tuple[TestEntry, str]:
-    """One attempt, stored by the caller: (its entry, the set-up fault that must stop the campaign or "")."""
+    """One attempt, stored by the caller: (its entry, the set-up fault that must stop the campaign or "").
+
+    Raises
+    ------
+    _NotStarted
+        The attempt ended before it reached the tube (nothing to store).
+    """
     import vision
 
     started = dataset.store._utc_now()
-    tube = mechanics.Tube.uniform(sample.diameter_mm, sample.thickness_mm, sample.length_mm)
     try:
+        tube = mechanics.Tube.uniform(sample.diameter_mm, sample.thickness_mm, sample.length_mm)
         if session.sim is not None:
             session.sim.load_specimen(tube, sample_id=sample.sample_id)
         elif insert is not None:
             insert(sample)
+    # EOFError and KeyboardInterrupt: an ``insert`` that reads stdin itself, without OperatorAbort
+    except (OperatorAbort, EOFError, KeyboardInterrupt) as exc:
+        raise _NotStarted(str(exc) or "the operator prompt got no answer", by_operator=True) from None
+    except Exception as exc:  # the rig has not touched the tube: a set-up problem, not a failure of the sample
+        log.exception("test %s.%d could not start", sample.sample_id, attempt)
+        raise _NotStarted(f"{type(exc).__name__}: {exc}", by_operator=False) from None
+    if stop.is_set():  # Ctrl-C while the operator was at the prompt: the test was never started
+        raise _NotStarted("stopped by the operator (Ctrl-C) before the test started", by_operator=True)
+    try:
         record = run_bend_test(session, tube, progress=reporter.phase if reporter else None,
                                capture=_capture, stop=stop)
-    except Exception as exc:  # a device fault ends this test, not the campaign: stored, then the policy decides
+    except Exception as exc:  # the procedure records its own aborts; this is one it could not: stored, counted
         log.exception("test %s.%d failed", sample.sample_id, attempt)
-        return failed_entry(sample, attempt, f"{type(exc).__name__}: {exc}", started_at=started), ""
+        return failed_entry(sample, attempt, f"{type(exc).__name__}: {exc}", started_at=started,
+                            clamp_length_mm=session.config.vise.clamp_length_mm), ""
     truth = session.sim.truth() if session.sim is not None else None
     interrupted = stop.is_set() and record.status != "ok"
     fault = record.reason if getattr(record, "abort_kind", None) in SETUP_FAULTS else ""

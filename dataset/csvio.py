@@ -25,6 +25,8 @@ class RowError:
     message: str
 
     def __str__(self) -> str:
+        if not self.line and not self.column:  # line 0: the file as a whole (missing, a folder, not text)
+            return self.message
         where = f"line {self.line}" + (f", column {self.column!r}" if self.column else "")
         return f"{where}: {self.message}"
 
@@ -83,6 +85,10 @@ def read_rows(path: str | Path) -> tuple[list[str], Iterator[tuple[int, dict[str
         text = p.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise CsvError(p, [RowError(0, "", "file not found")]) from None
+    except IsADirectoryError:
+        raise CsvError(p, [RowError(0, "", "is a folder, not a CSV file")]) from None
+    except OSError as exc:  # permissions, a device file, ...: the reason without a traceback
+        raise CsvError(p, [RowError(0, "", f"cannot be read ({exc.strerror or exc})")]) from None
     except UnicodeDecodeError as exc:
         raise CsvError(p, [RowError(0, "", f"not UTF-8 text ({exc}); save it as CSV UTF-8")]) from None
     lines = text.splitlines()

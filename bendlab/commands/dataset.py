@@ -114,6 +114,21 @@ class _RichReporter:
         self.progress.stop()
 
 
+def _check_campaign_out(out: Path) -> None:
+    """Refuse an ``--out`` that cannot be a campaign file, before anything is read or connected."""
+    if out.is_dir():
+        fail(f"--out {out} is a folder; give the campaign file in it, for example {out / 'campaign.h5'}")
+    if out.suffix != ".h5":
+        fail(f"--out {out}: a campaign file name must end in .h5 (for example campaigns/tpu-a.h5)")
+    if out.exists() and not out.is_file():
+        fail(f"--out {out} exists and is not a file")
+    parent = out.parent
+    while not parent.exists() and parent != parent.parent:  # the folders that will be made
+        parent = parent.parent
+    if not parent.is_dir():
+        fail(f"--out {out}: {parent} is a file, not a folder")
+
+
 @campaign_app.command("run")
 def run_cmd(
     plan_csv: Path = typer.Argument(..., help="Plan CSV (from `bendlab campaign plan`, maybe edited)."),
@@ -147,6 +162,7 @@ def run_cmd(
         fail("--on-failure ask needs a terminal; pass --on-failure retry or --on-failure skip")
     if max_attempts < 1:
         fail("--max-attempts must be >= 1")
+    _check_campaign_out(out)
     try:
         plan = read_plan_csv(plan_csv, min_bore_mm=min_bore_mm)
     except CsvError as exc:
@@ -157,7 +173,7 @@ def run_cmd(
         config = load_rig_config(rig, overrides)
     except ConfigError as exc:
         fail(str(exc))
-    from bendlab.campaign import run_campaign
+    from bendlab.campaign import OperatorAbort, run_campaign
     from rig.session import RigConnectError
 
     console = Console(stderr=True)
@@ -170,17 +186,25 @@ def run_cmd(
         stop.set()
         console.print("[yellow]stopping: aborting the test in flight (Ctrl-C again to quit at once)[/yellow]")
 
+    def prompt(text, **kwargs):
+        # typer turns end of input (stdin at EOF, not a terminal) and Ctrl-C at the prompt into Abort; an
+        # unanswered prompt must stop the campaign as the operator's, not be stored as a failed test
+        try:
+            return typer.prompt(text, **kwargs)
+        except (typer.Abort, EOFError, KeyboardInterrupt):
+            raise OperatorAbort("the operator prompt got no answer (stdin is not a terminal / end of input): "
+                                "run the campaign at a terminal, or give it one line on stdin per prompt") from None
+
     def ask(sample, entry):
         reporter.progress.stop()
-        answer = typer.prompt(f"{entry.test_id} {entry.status}: {entry.reason}\nretry, skip or stop?",
-                              default="retry")
+        answer = prompt(f"{entry.test_id} {entry.status}: {entry.reason}\nretry, skip or stop?", default="retry")
         reporter.progress.start()
         return answer if answer in ("retry", "skip", "stop") else "stop"
 
     def insert(sample):
         reporter.progress.stop()
-        typer.prompt(f"insert {sample.sample_id} (D {sample.diameter_mm:g} mm, t {sample.thickness_mm:g} mm, "
-                     f"{sample.length_mm:g} mm long) and press Enter", default="", show_default=False)
+        prompt(f"insert {sample.sample_id} (D {sample.diameter_mm:g} mm, t {sample.thickness_mm:g} mm, "
+               f"{sample.length_mm:g} mm long) and press Enter", default="", show_default=False)
         reporter.progress.start()
 
     previous = signal.signal(signal.SIGINT, on_sigint)
@@ -204,7 +228,8 @@ def run_cmd(
     if as_json:
         print_json(summary.to_json_dict())
     else:
-        typer.echo(f"{out}: {summary.n_ok} of {summary.n_planned} samples ok, {summary.n_skipped} left failed, "
+        typer.echo(f"{out}: {'aborted by the operator; ' if summary.aborted_by_operator else ''}"
+                   f"{summary.n_ok} of {summary.n_planned} samples ok, {summary.n_skipped} left failed, "
                    f"{summary.n_pending} to do; {summary.n_tests_run} tests in {summary.wall_s:.0f} s")
     if summary.stop_reason:
         typer.echo(f"error: {summary.stop_reason}", err=True)
