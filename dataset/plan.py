@@ -17,12 +17,19 @@ thickness model needs at each D), the region's boundary is on the grid, and poin
 range is narrow (small D) the points are closer together per mm of t.  The random 20 (:func:`random_points`)
 are drawn uniformly *by area* over the feasible region (rejection sampling, seeded), which weights the wide
 part of the region where the grid is sparse.
+
+Every input is checked before anything is drawn (:func:`check_plan_options`), and every loop is bounded: a
+plan is printed and tested by hand, so sizes beyond :data:`MAX_GRID` per grid axis or :data:`MAX_TUBES`
+tubes are typos, and a request for more random tubes than the feasible region holds at the printer's
+resolution is refused with the number it does hold (the tubes must be distinct).
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +39,96 @@ from dataset.csvio import CsvError, RowError, parse_number, read_rows
 from dataset.record import check_sample_id
 
 PLAN_COLUMNS = ("sample_id", "material", "diameter_mm", "thickness_mm", "length_mm", "notes")
+
+#: Most diameters or walls per diameter on the grid (50 x 50 = 2500 tubes is already beyond any campaign).
+MAX_GRID = 50
+#: Most tubes in one plan (grid and random together): each is printed and bend-tested by hand.
+MAX_TUBES = 2500
+#: Largest outer diameter and longest tube a plan may ask for, mm.  Generous bounds for a desk-top bend rig
+#: (its vise and camera frame take tubes of about 6-14 mm by 100 mm): they catch typos and keep the
+#: feasible region's lattice small, they are not the rig's limits (``campaign run`` checks the rig's own).
+MAX_DIAMETER_MM = 100.0
+MAX_LENGTH_MM = 1000.0
+#: Printer resolution the random tubes are rounded to, mm.
+RESOLUTION_MM = 0.1
+
+#: A material label: it names campaigns and lands in CSV cells and file metadata, so plain characters only.
+MATERIAL_RE = re.compile(r"^[A-Za-z0-9](?:[A-Za-z0-9_.+ -]{0,62}[A-Za-z0-9_.+-])?$")
+
+
+def check_material(material: str) -> str:
+    """Return ``material`` if it is a usable label, else raise ValueError saying why.
+
+    >>> check_material("tpu-a")
+    'tpu-a'
+    >>> check_material(" ")
+    Traceback (most recent call last):
+    ...
+    ValueError: material ' ' is not usable: use 1-64 letters, digits, spaces, '_', '-', '.' or '+', starting with a letter or digit and not ending in a space (for example tpu-a)
+    """
+    if not isinstance(material, str) or not MATERIAL_RE.match(material):
+        raise ValueError(f"material {material!r} is not usable: use 1-64 letters, digits, spaces, '_', '-', '.' or "
+                         "'+', starting with a letter or digit and not ending in a space (for example tpu-a)")
+    return material
+
+
+class PlanOptionError(ValueError):
+    """A plan option that cannot make a sane plan: ``option`` (the :func:`make_plan` keyword), its ``value``
+    and the ``rule`` it breaks (the CLI words it with its own option names)."""
+
+    def __init__(self, option: str, value, rule: str):
+        self.option, self.value, self.rule = option, value, rule
+        super().__init__(f"{option}={value!r}: {rule}")
+
+
+def _range(option: str, value, what: str, *, hi_max: float) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise PlanOptionError(option, value, f"the {what} must be two numbers LO, HI in mm") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi <= hi_max):
+        raise PlanOptionError(option, value, f"the {what} must be 0 < LO < HI <= {hi_max:g} mm")
+    return lo, hi
+
+
+def check_plan_options(*, material: str, grid: tuple[int, int], n_random: int, d_range_mm, t_range_mm,
+                       min_bore_mm: float, length_mm: float) -> None:
+    """Refuse plan options that cannot make a sane plan, naming the option and the allowed range.
+
+    Raises
+    ------
+    PlanOptionError
+        A blank or unusable material, a grid axis outside 1..MAX_GRID, a random count that is not >= 0,
+        more than MAX_TUBES tubes, a diameter or wall range that is not 0 < LO < HI (diameters up to
+        MAX_DIAMETER_MM), a negative bore, or a length outside (0, MAX_LENGTH_MM] mm.
+
+    >>> check_plan_options(material="m", grid=(0, 0), n_random=0, d_range_mm=(6, 14), t_range_mm=(1, 6),
+    ...                    min_bore_mm=2, length_mm=100)
+    Traceback (most recent call last):
+    ...
+    dataset.plan.PlanOptionError: grid=(0, 0): each of N_D and N_t must be 1 to 50
+    """
+    try:
+        check_material(material)
+    except ValueError as exc:
+        raise PlanOptionError("material", material, "not usable: " + str(exc).split(": ", 1)[-1]) from None
+    try:
+        n_d, n_t = (int(v) for v in grid)
+    except (TypeError, ValueError):
+        raise PlanOptionError("grid", grid, "give two counts N_D, N_t") from None
+    if not (1 <= n_d <= MAX_GRID and 1 <= n_t <= MAX_GRID):
+        raise PlanOptionError("grid", grid, f"each of N_D and N_t must be 1 to {MAX_GRID}")
+    if isinstance(n_random, bool) or not isinstance(n_random, (int, np.integer)) or n_random < 0:
+        raise PlanOptionError("n_random", n_random, "the number of random tubes must be a count >= 0")
+    if n_d * n_t + n_random > MAX_TUBES:
+        raise PlanOptionError("n_random", n_random, f"{n_d * n_t} on the grid + {n_random} random tubes: a plan "
+                                                    f"holds at most {MAX_TUBES} tubes")
+    _range("d_range_mm", d_range_mm, "diameter range", hi_max=MAX_DIAMETER_MM)
+    _range("t_range_mm", t_range_mm, "wall thickness range", hi_max=MAX_DIAMETER_MM / 2)
+    if not (isinstance(min_bore_mm, (int, float)) and math.isfinite(min_bore_mm) and min_bore_mm >= 0):
+        raise PlanOptionError("min_bore_mm", min_bore_mm, "the smallest bore must be >= 0 mm")
+    if not (isinstance(length_mm, (int, float)) and math.isfinite(length_mm) and 0 < length_mm <= MAX_LENGTH_MM):
+        raise PlanOptionError("length_mm", length_mm, f"the tube length must be > 0 and <= {MAX_LENGTH_MM:g} mm")
 
 
 @dataclass(frozen=True)
@@ -80,15 +177,62 @@ def grid_points(*, d_range_mm=(6.0, 14.0), t_range_mm=(1.0, 6.0), min_bore_mm=2.
     return np.round(np.array(rows, dtype=float), 2)
 
 
+def feasible_lattice(*, d_range_mm=(6.0, 14.0), t_range_mm=(1.0, 6.0), min_bore_mm=2.0,
+                     resolution_mm=RESOLUTION_MM) -> np.ndarray:
+    """Every distinct tube the random part can draw: the feasible (D, t) at ``resolution_mm``.
+
+    Returns
+    -------
+    (K, 2) float, mm
+        Rows (D, t), rounded as :func:`random_points` rounds its draws.
+
+    >>> len(feasible_lattice())  # the paper's region: D 6-14 mm, t 1-6 mm, bore >= 2 mm
+    2489
+    """
+    d_lo, d_hi = d_range_mm
+    t_lo, t_hi = t_range_mm
+    k = np.arange(math.floor(d_lo / resolution_mm), math.ceil(d_hi / resolution_mm) + 1)
+    d = np.round(k * resolution_mm, 2)
+    d = d[(d >= d_lo) & (d <= d_hi)]
+    j = np.arange(math.floor(t_lo / resolution_mm), math.ceil(t_hi / resolution_mm) + 1)
+    t = np.round(j * resolution_mm, 2)
+    t = t[t >= t_lo]
+    dd, tt = np.meshgrid(d, t, indexing="ij")
+    ok = tt <= max_thickness_mm(dd, t_hi_mm=t_hi, min_bore_mm=min_bore_mm)
+    return np.column_stack([dd[ok], tt[ok]])
+
+
 def random_points(n: int, *, rng: np.random.Generator, d_range_mm=(6.0, 14.0), t_range_mm=(1.0, 6.0),
-                  min_bore_mm=2.0, resolution_mm=0.1, avoid: np.ndarray | None = None) -> np.ndarray:
+                  min_bore_mm=2.0, resolution_mm=RESOLUTION_MM, avoid: np.ndarray | None = None) -> np.ndarray:
     """``n`` points uniform by area over the feasible region, rounded to ``resolution_mm`` (a printer does
-    not do better) and distinct from each other and from ``avoid`` (rows (D, t), mm)."""
+    not do better) and distinct from each other and from ``avoid`` (rows (D, t), mm).
+
+    Bounded: ``n`` larger than the distinct tubes the region holds (:func:`feasible_lattice`, less
+    ``avoid``) is refused at once; and should rejection sampling not have placed them all within its
+    tries (``n`` close to that number: the last free points are rarely hit), the rest are drawn from the
+    free lattice points with the same generator, so the result is still seeded.
+
+    Raises
+    ------
+    PlanOptionError
+        ``n`` is negative, or more than the region holds (the message gives how many it does).
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+        raise PlanOptionError("n_random", n, "the number of random tubes must be a count >= 0")
     d_lo, d_hi = d_range_mm
     t_lo, t_hi = t_range_mm
     taken = {tuple(p) for p in np.round(np.asarray(avoid if avoid is not None else np.empty((0, 2))), 2)}
+    lattice = feasible_lattice(d_range_mm=d_range_mm, t_range_mm=t_range_mm, min_bore_mm=min_bore_mm,
+                               resolution_mm=resolution_mm)
+    free = [tuple(p) for p in lattice.tolist() if tuple(p) not in taken]
+    if n > len(free):
+        raise PlanOptionError("n_random", n, f"the feasible region (D {d_lo:g}-{d_hi:g} mm, t {t_lo:g}-{t_hi:g} mm, "
+                              f"bore >= {min_bore_mm:g} mm) holds only {len(free)} distinct tubes at "
+                              f"{resolution_mm:g} mm resolution besides the {len(taken)} on the grid; ask for at "
+                              f"most {len(free)} random tubes, or widen the diameter or wall range")
     out: list[tuple[float, float]] = []
-    for _ in range(10000 * max(n, 1)):
+    # the first draws are the plans this sampler always made with a seed; the bound only bites near capacity
+    for _ in range(20000 + 100 * n):
         if len(out) == n:
             break
         d = round(rng.uniform(d_lo, d_hi) / resolution_mm) * resolution_mm
@@ -100,8 +244,9 @@ def random_points(n: int, *, rng: np.random.Generator, d_range_mm=(6.0, 14.0), t
             continue
         taken.add((d, t))
         out.append((d, t))
-    if len(out) < n:
-        raise ValueError(f"could not place {n} distinct random tubes at {resolution_mm} mm resolution")
+    if len(out) < n:  # what is left, uniformly among the free lattice points
+        rest = [p for p in free if p not in taken]
+        out.extend(rest[i] for i in rng.choice(len(rest), size=n - len(out), replace=False))
     return np.array(out, dtype=float).reshape(-1, 2)
 
 
@@ -113,7 +258,15 @@ def make_plan(*, material: str, seed: int = 1, grid: tuple[int, int] = (5, 5), n
     >>> plan = make_plan(material="tpu-a", seed=1)
     >>> len(plan), plan[0], plan[-1].notes
     (45, PlannedSample(sample_id='S01', material='tpu-a', diameter_mm=6.0, thickness_mm=1.0, length_mm=100.0, notes='grid D 1/5, t 1/5'), 'random (seed 1)')
+
+    Raises
+    ------
+    ValueError
+        Options that cannot make a sane plan (:func:`check_plan_options`), or more random tubes than the
+        feasible region holds.
     """
+    check_plan_options(material=material, grid=grid, n_random=n_random, d_range_mm=d_range_mm,
+                       t_range_mm=t_range_mm, min_bore_mm=min_bore_mm, length_mm=length_mm)
     n_d, n_t = grid
     g = grid_points(d_range_mm=d_range_mm, t_range_mm=t_range_mm, min_bore_mm=min_bore_mm, n_d=n_d, n_t=n_t)
     r = random_points(n_random, rng=np.random.default_rng(seed), d_range_mm=d_range_mm, t_range_mm=t_range_mm,
@@ -170,6 +323,11 @@ def read_plan_csv(path: str | Path, *, min_bore_mm: float = 0.0) -> list[Planned
         seen.setdefault(row["sample_id"], line)
         if not row["material"]:
             errors.append(RowError(line, "material", "empty"))
+        else:
+            try:
+                check_material(row["material"])
+            except ValueError as exc:
+                errors.append(RowError(line, "material", str(exc)))
         nums = {}
         for col in ("diameter_mm", "thickness_mm", "length_mm"):
             try:

@@ -51,17 +51,26 @@ def plan_cmd(
     from dataclasses import asdict
 
     from dataset import make_plan, write_plan_csv
+    from dataset.plan import PlanOptionError
 
     try:
         n_d, n_t = (int(x) for x in grid.lower().split("x"))
     except ValueError:
         fail(f"--grid {grid!r}: give N_DxN_t, for example 5x5")
+    if out.is_dir():
+        fail(f"--out {out} is a folder; give the plan CSV to write, for example {out / 'plan.csv'}")
     if out.exists() and not force:
         fail(f"{out} exists; pass --force to overwrite it (a technician may have edited it)")
+    given = {"material": ("--material", material), "grid": ("--grid", grid), "n_random": ("--random", n_random),
+             "d_range_mm": ("--d-range", d_range), "t_range_mm": ("--t-range", t_range),
+             "min_bore_mm": ("--min-bore", min_bore_mm), "length_mm": ("--length", length_mm)}
     try:
         plan = make_plan(material=material, seed=seed, grid=(n_d, n_t), n_random=n_random,
                          d_range_mm=_pair(d_range, "--d-range"), t_range_mm=_pair(t_range, "--t-range"),
                          min_bore_mm=min_bore_mm, length_mm=length_mm)
+    except PlanOptionError as exc:  # worded with this command's option names and the values as typed
+        flag, value = given.get(exc.option, (exc.option, exc.value))
+        fail(f"{flag} {value!r}: {exc.rule}")
     except ValueError as exc:
         fail(str(exc))
     write_plan_csv(out, plan)
