@@ -37,8 +37,11 @@ _PHI_SMALL = 1e-7  # below this, Euler-Bernoulli is exact to double precision
 def ellipkinc(psi, m):
     """Incomplete elliptic integral of the first kind F(psi | m), 0 <= psi <= pi/2, by Carlson's R_F.
 
-    scipy's ``ellipeinc`` (1.17) returns wrong values at some arguments (ellipeinc(1.25367, 0.75) = 1.1207,
-    the integral is 1.0450); Carlson's symmetric forms are evaluated here for both kinds instead.
+    scipy's ``ellipeinc`` (1.17.1) jumps at some arguments: at psi = 1.2536707137601235, m = 0.7499999999999997
+    (exact doubles; a 30 degree tip sampled at 801 points) it returns 1.1207, the integral is 1.0450.  Printed
+    rounded, (1.25367, 0.75), the arguments do not reproduce it; tests/mechanics/repro_scipy_ellipeinc.py does,
+    in a clean process (upstream: scipy/scipy#19498, the same kind of jump).  Carlson's symmetric forms are
+    evaluated here for both kinds instead.
     """
     s, c = np.sin(psi), np.cos(psi)
     return s * elliprf(c * c, 1.0 - m * s * s, 1.0)

@@ -180,9 +180,10 @@ def consistent_centerline(scene: TubeScene) -> np.ndarray:
 
     The tangent angle theta(s) and the positions must agree (x' = cos theta, y' = sin theta).  A sample
     that jumps away from the integrated curve by more than 1e-3 of the length is replaced and reported at
-    WARNING.  A guard: scipy.special.ellipeinc returns wrong values at isolated arguments (scipy 1.17, at
-    m = 0.75 - 3e-16), which once put single elastica points millimetres off; mechanics now evaluates the
-    elliptic integrals by Carlson's forms, but a scene from elsewhere is still checked.
+    WARNING.  A guard: scipy.special.ellipeinc returns wrong values at isolated arguments (scipy 1.17.1, at
+    m three ulps below 0.75: tests/mechanics/repro_scipy_ellipeinc.py), which once put single elastica points
+    millimetres off; mechanics now evaluates the elliptic integrals by Carlson's forms, but a scene from
+    elsewhere is still checked.
     """
     s = np.asarray(scene.s_mm, float)
     c = np.asarray(scene.centerline_mm, float)

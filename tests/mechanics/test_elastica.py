@@ -145,8 +145,8 @@ def test_tube_free_part():
 
 @pytest.mark.parametrize("tip_deg", [5.0, 30.0, 55.0, 75.0])
 def test_whole_shape_matches_the_ode_at_every_sample(tip_deg):
-    """Every sample, not just the tip: scipy 1.17's ellipeinc is wrong at some arguments (e.g. a 30 degree tip
-    sampled at 801 points hit ellipeinc(1.25367, 0.75) = 1.1207 instead of 1.0450)."""
+    """Every sample, not just the tip: scipy 1.17's ellipeinc is wrong at some arguments (a 30 degree tip sampled
+    at 801 points hit one; see tests/mechanics/repro_scipy_ellipeinc.py and the test below)."""
     alpha = float(m.alpha_for_tip_angle(np.deg2rad(tip_deg)))
     sh = m.shape_for_force(alpha, length_mm=1.0, ei_nmm2=1.0, n_points=801)
     sol = solve_ivp(lambda s, z: [np.cos(z[2]), np.sin(z[2]), z[3], -alpha * np.cos(z[2])], (0, 1),
@@ -155,3 +155,21 @@ def test_whole_shape_matches_the_ode_at_every_sample(tip_deg):
     np.testing.assert_allclose(sh.x_mm, sol.y[0], atol=1e-8)
     np.testing.assert_allclose(sh.y_mm, sol.y[1], atol=1e-8)
     np.testing.assert_allclose(sh.theta_rad, sol.y[2], atol=1e-8)
+
+
+def test_carlson_forms_are_right_where_scipys_ellipeinc_jumps():
+    """The reproducer, in a clean process, shows scipy's jump (while scipy 1.17 is installed); ours is the integral."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from mechanics.elastica import ellipeinc
+
+    script = Path(__file__).with_name("repro_scipy_ellipeinc.py")
+    out = json.loads(subprocess.run([sys.executable, "-I", str(script)], capture_output=True, text=True,
+                                    check=True).stdout)
+    assert out["integral"] == pytest.approx(1.0449912287, abs=1e-9)
+    assert float(ellipeinc(out["psi"], out["m"])) == pytest.approx(out["integral"], abs=1e-13)
+    if out["scipy"].startswith("1.17."):  # the claim in mechanics.elastica stays true for the scipy we run on
+        assert out["scipy_ellipeinc"] == pytest.approx(1.1206822304, abs=1e-9)
