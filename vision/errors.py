@@ -11,6 +11,10 @@ class ImageReadError(VisionError):
     """The file is missing, unreadable or not an image."""
 
 
+class ImageTooLargeError(ImageReadError):
+    """The file's header declares more pixels than allowed: refused before anything is decoded."""
+
+
 class ExposureError(VisionError):
     """The photo is blown out, black, or has no usable contrast."""
 

@@ -5,16 +5,64 @@ OpenCV's BGR order is converted at this boundary: arrays handed around are RGB (
 
 from __future__ import annotations
 
+import struct
+import warnings
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from vision.errors import ExposureError, ImageReadError
+from vision.errors import ExposureError, ImageReadError, ImageTooLargeError
+
+#: Photos above this many pixels are refused before decoding.  The rig's cameras and the phones people
+#: use are 48 MP at most; a 50 MP 16-bit RGB photo already decodes to 300 MB and the measurement makes
+#: several float copies of it, while a 20000 x 20000 PNG (a 1.2 MB file of zeros) would take 10 GB.
+DEFAULT_MAX_MEGAPIXELS = 50.0
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}  # by IHDR colour type: grey, RGB, palette, grey+alpha, RGBA
 
 
-def read_image(path: str | Path) -> np.ndarray:
+def image_header(path: str | Path) -> tuple[int, int, int] | None:
+    """Height, width (px) and decoded bytes per pixel from a file's header, without decoding the pixels.
+
+    PNG headers are read directly (the IHDR chunk); other formats through Pillow, which reads only the
+    header on open.  None when the format is not recognised (the decoder then has the last word).
+    """
+    with open(path, "rb") as f:
+        head = f.read(26)
+    if head[:8] == _PNG_SIGNATURE and head[12:16] == b"IHDR":
+        width, height, depth, colour = struct.unpack(">IIBB", head[16:26])
+        return height, width, _PNG_CHANNELS.get(colour, 4) * (2 if depth == 16 else 1)
+    try:
+        from PIL import Image, UnidentifiedImageError
+    except ImportError:  # Pillow comes with matplotlib; without it only PNG headers are checked
+        return None
+    try:
+        with warnings.catch_warnings():
+            # Pillow warns (an error under strict warning filters) on large images: our own limit decides
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(path) as im:
+                width, height = im.size
+                return height, width, len(im.getbands()) * (2 if ";16" in im.mode or im.mode == "I" else 1)
+    except Image.DecompressionBombError:
+        # beyond twice Pillow's own limit it will not even report the size; say what we know
+        floor = 2 * (Image.MAX_IMAGE_PIXELS or 0)
+        return (floor, 1, 1) if floor else None
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError):
+        return None
+
+
+def read_image(path: str | Path, *, max_megapixels: float | None = DEFAULT_MAX_MEGAPIXELS) -> np.ndarray:
     """Read an image file as it is stored (no rescaling).
+
+    Parameters
+    ----------
+    path : str or Path
+        PNG, TIFF, JPEG, ... file.
+    max_megapixels : float or None
+        Refuse a file whose header declares more pixels than this (millions), before decoding: a small
+        file can declare a huge image.  None checks nothing.  Default :data:`DEFAULT_MAX_MEGAPIXELS`.
 
     Returns
     -------
@@ -25,10 +73,23 @@ def read_image(path: str | Path) -> np.ndarray:
     ------
     ImageReadError
         The file does not exist or OpenCV cannot decode it.
+    ImageTooLargeError
+        The header declares more than ``max_megapixels`` (an ImageReadError too).
     """
     p = Path(path)
+    if max_megapixels is not None and not max_megapixels > 0:
+        raise ValueError(f"max_megapixels must be > 0 (or None for no limit), got {max_megapixels}")
     if not p.is_file():
         raise ImageReadError(f"{p}: no such image file (check the path)")
+    header = image_header(p) if max_megapixels is not None else None
+    if header is not None and header[0] * header[1] > max_megapixels * 1e6:
+        height, width, per_px = header
+        size = (f"{width} x {height} px ({width * height / 1e6:.1f} megapixels, about "
+                f"{width * height * per_px / 1e9:.1f} GB decoded)" if width > 1
+                else f"more than {height / 1e6:.0f} megapixels")
+        raise ImageTooLargeError(f"{p}: the image is {size}, over the limit of {max_megapixels:g} megapixels; "
+                                 "refused before decoding. If the photo is real, raise the limit "
+                                 "(--max-megapixels)")
     data = np.fromfile(str(p), dtype=np.uint8)
     img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if img is None:

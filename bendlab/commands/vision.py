@@ -12,12 +12,19 @@ from bendlab.commands.common import EXIT_BAD_INPUT, fail, print_json
 
 camera_app = typer.Typer(help="Camera calibration (ChArUco) and simulated camera photos.", no_args_is_help=True)
 
+# None: the vision package's default (vision.image.DEFAULT_MAX_MEGAPIXELS, 50), not repeated here so the
+# CLI starts without importing OpenCV
+_MAX_MP = typer.Option(None, "--max-megapixels", help="Refuse photos whose header declares more pixels than "
+                       "this many million, before decoding them (default 50).")
 
-def _read(path: Path):
+
+def _read(path: Path, max_megapixels: Optional[float] = None):
     from vision import VisionError, read_image
 
+    if max_megapixels is not None and not max_megapixels > 0:
+        fail(f"--max-megapixels {max_megapixels}: give a limit in millions of pixels (> 0)", EXIT_BAD_INPUT)
     try:
-        return read_image(path)
+        return read_image(path) if max_megapixels is None else read_image(path, max_megapixels=max_megapixels)
     except VisionError as exc:
         fail(str(exc), EXIT_BAD_INPUT)
 
@@ -33,6 +40,7 @@ def calibrate_cmd(
                                              "the vise: fixes the clamp point and clamped direction."),
     reference_clamp: str = typer.Option("left", "--reference-clamp", help="Clamp side in the reference photo."),
     max_error_px: float = typer.Option(1.0, "--max-error-px", help="Refuse a larger RMS reprojection error (px)."),
+    max_megapixels: Optional[float] = _MAX_MP,
     json_out: bool = typer.Option(False, "--json", help="Print the calibration summary as JSON."),
 ):
     """Calibrate lens and plane scale from ChArUco board photos; refuses too few boards or a large error."""
@@ -44,9 +52,9 @@ def calibrate_cmd(
         spec = load_board(board)
     except ConfigError as exc:
         fail(str(exc), EXIT_BAD_INPUT)
-    images = [_read(p) for p in photos]
-    plane_img = _read(plane) if plane is not None else None
-    ref_img = _read(reference) if reference is not None else None
+    images = [_read(p, max_megapixels) for p in photos]
+    plane_img = _read(plane, max_megapixels) if plane is not None else None
+    ref_img = _read(reference, max_megapixels) if reference is not None else None
     try:
         cal = calibrate(images, board=spec, plane_image=plane_img, reference_image=ref_img,
                         reference_clamp=reference_clamp, max_error_px=max_error_px, names=[str(p) for p in photos])
@@ -147,6 +155,7 @@ def register(app: typer.Typer) -> None:
                                                     "picks it among tube-like bands (a ruler, a second tube)."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
         overlay: Optional[Path] = typer.Option(None, "--overlay", help="Write the check image here (PNG)."),
+        max_megapixels: Optional[float] = _MAX_MP,
     ):
         """Measure the centerline, tip slope angle phi, deflection, arc length s and M = phi / s of one photo."""
         from vision import VisionError, measure_photo
@@ -162,8 +171,8 @@ def register(app: typer.Typer) -> None:
             fail(f"--encoding {encoding!r}: give linear or srgb", EXIT_BAD_INPUT)
         if diameter_mm is not None and not diameter_mm > 0:
             fail(f"--diameter {diameter_mm}: give the tube's outer diameter in mm (> 0)", EXIT_BAD_INPUT)
-        image = _read(photo)
-        empty = _read(background) if background is not None else None
+        image = _read(photo, max_megapixels)
+        empty = _read(background, max_megapixels) if background is not None else None
         try:
             cal = load_calibration(calibration) if calibration is not None else None
             m = measure_photo(image, mm_per_px=mm_per_px, calibration=cal, clamp=clamp, background=empty,
