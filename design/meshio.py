@@ -5,11 +5,16 @@ normals, free of degenerate faces and of self-intersections (exact predicates, l
 refused with a :class:`MeshError` that says which check failed, how often and where (a few face ids), or,
 when ``repair=True``, repaired and the repair reported.  STL stores every triangle with its own corners, so
 its exactly coincident corners are joined (that is the format, not a repair) and the count is reported.
+
+Hostile files are refused before they are parsed: a binary STL is read here (not by trimesh, which takes a
+binary file whose header count disagrees with its size for ASCII and tries to decode it as text), its
+header count is checked against its size, and every file is bounded by ``max_triangles``.
 """
 
 from __future__ import annotations
 
 import logging
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +23,17 @@ import trimesh
 log = logging.getLogger(__name__)
 
 FORMATS = (".stl", ".obj", ".ply", ".off", ".3mf")
+#: The most triangles a mesh file may hold.  A printed test part is well under 2 million; at 10 million the
+#: watertightness and self-intersection checks already need minutes and several GB, so more is refused
+#: before parsing rather than after an out-of-memory.
+DEFAULT_MAX_TRIANGLES = 10_000_000
+#: A binary STL: 80-byte header, uint32 triangle count, then 50 bytes per triangle (normal, three corners,
+#: attribute word), little-endian.
+_STL_HEADER_BYTES = 84
+_STL_RECORD = np.dtype([("normal", "<f4", (3,)), ("corners", "<f4", (3, 3)), ("attribute", "<u2")])
+#: Text formats (ASCII STL, OBJ, ASCII PLY, OFF) take more than 50 and rarely more than 250 bytes per
+#: triangle; a file larger than this many bytes per allowed triangle is refused unread.
+_TEXT_BYTES_PER_TRIANGLE = 250
 
 
 class MeshError(ValueError):
@@ -181,7 +197,61 @@ def _relax_self_intersections(mesh, *, max_rounds):
                     {"self_intersections": {"face_pairs": int(first)}})
 
 
-def load_mesh(path, *, scale_to=None, repair=False):
+def _is_text(head: bytes) -> bool:
+    """True for the start of an ASCII STL: 'solid' then printable text (a binary header may start with
+    'solid' too, but its count and triangles follow within 84 bytes)."""
+    if not head.lstrip().lower().startswith(b"solid"):
+        return False
+    # bytes from 128 up may be UTF-8 in a name; control bytes (NUL above all) come with binary numbers
+    return all(b >= 32 and b != 127 or b in b"\t\r\n\f\v" for b in head)
+
+
+def _read_binary_stl(path: Path, *, max_triangles: int, warnings: list) -> trimesh.Trimesh | None:
+    """A binary STL's triangles (corners not joined), or None when the file is an ASCII STL.
+
+    The triangle count in the header is checked against the file's size.  A header that claims more
+    triangles than the file holds is refused: that is what a truncated file looks like, and the missing
+    triangles cannot be recovered.  A header that claims fewer (streaming writers often leave 0) while
+    the rest of the file is a whole number of 50-byte triangles is read by the file's size, with a
+    warning: every triangle is there, and the checks that follow refuse a mesh that is not closed.
+    """
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(min(size, 4096))
+    consistent = size >= _STL_HEADER_BYTES and size == _STL_HEADER_BYTES + _STL_RECORD.itemsize * struct.unpack(
+        "<I", head[80:84])[0]
+    if not consistent and _is_text(head):  # binary files may start with 'solid' too; trimesh decides alike
+        return None
+    if size == 0:
+        raise MeshError(f"{path}: holds no triangles (an empty file)", {"empty": {"count": 0}})
+    if size < _STL_HEADER_BYTES:
+        raise MeshError(f"{path}: cannot read it as an STL: {size} bytes is too short for a binary STL (an 84-byte header, then 50 bytes "
+                        "per triangle) and it is not an ASCII STL either", {"unreadable": {"size_bytes": size}})
+    claimed = struct.unpack("<I", head[80:84])[0]
+    body = size - _STL_HEADER_BYTES
+    possible = body // _STL_RECORD.itemsize
+    if claimed * _STL_RECORD.itemsize > body:
+        raise MeshError(f"{path}: cannot read it as an STL: the binary header claims {claimed} triangles but the "
+                        f"file's {size} bytes hold at most {possible} (it is truncated, or not an STL)",
+                        {"unreadable": {"claimed_triangles": claimed, "possible_triangles": possible}})
+    if body % _STL_RECORD.itemsize:
+        raise MeshError(f"{path}: cannot read it as an STL: after the 84-byte header come {body} bytes, not a "
+                        f"whole number of 50-byte triangles (header count {claimed}; damaged, or not an STL)",
+                        {"unreadable": {"claimed_triangles": claimed, "size_bytes": size}})
+    if possible > max_triangles:
+        raise MeshError(f"{path}: {possible} triangles, more than the {max_triangles} accepted "
+                        "(--max-triangles raises the limit)", {"too_large": {"triangles": possible}})
+    if claimed != possible:
+        msg = (f"{path}: the binary STL header says {claimed} triangles but the file holds {possible}; "
+               f"reading {possible} (the header count is wrong)")
+        log.warning("%s", msg)
+        warnings.append(msg)
+    records = np.fromfile(path, dtype=_STL_RECORD, count=possible, offset=_STL_HEADER_BYTES)
+    vertices = records["corners"].reshape(-1, 3).astype(np.float64)
+    return trimesh.Trimesh(vertices, np.arange(len(vertices), dtype=np.int64).reshape(-1, 3), process=False)
+
+
+def load_mesh(path, *, scale_to=None, repair=False, max_triangles=DEFAULT_MAX_TRIANGLES):
     """Load a mesh file, check it, optionally repair it, and rescale it.
 
     Parameters
@@ -192,13 +262,17 @@ def load_mesh(path, *, scale_to=None, repair=False):
         Rescale uniformly so the longest bounding-box side is this many mm (about the origin).
     repair : bool
         Repair what the checks find (and report it) instead of refusing.
+    max_triangles : int
+        Refuse a file with more triangles than this, before parsing it where the format allows (binary
+        STL: from its size; text formats: more than 250 bytes per allowed triangle), else after.
 
     Returns
     -------
     mesh : trimesh.Trimesh
     report : dict
         ``path``, ``faces``, ``vertices``, ``problems`` found, ``repairs`` done, ``scale`` factor,
-        ``extents_mm``, ``volume_mm3``, and ``stl_corners_joined`` for STL.
+        ``extents_mm``, ``volume_mm3``, ``warnings`` (what was read despite a fault, such as a binary STL's
+        wrong header count), and ``stl_corners_joined`` for STL.
 
     Raises
     ------
@@ -211,16 +285,36 @@ def load_mesh(path, *, scale_to=None, repair=False):
     suffix = path.suffix.lower()
     if suffix not in FORMATS:
         raise MeshError(f"{path}: unsupported format {suffix!r}; use one of {', '.join(FORMATS)}")
-    try:
-        loaded = trimesh.load(str(path), process=False, force="mesh")
-    except Exception as exc:  # trimesh raises many types on malformed files
-        raise MeshError(f"{path}: cannot read it as a {suffix[1:].upper()} mesh ({type(exc).__name__}: {exc})",
-                        {"unreadable": {"error": str(exc)}}) from exc
+    if not max_triangles >= 1:
+        raise MeshError(f"--max-triangles must be >= 1, got {max_triangles}")
+    warnings: list[str] = []
+    loaded = _read_binary_stl(path, max_triangles=max_triangles, warnings=warnings) if suffix == ".stl" else None
+    if loaded is None:
+        size = path.stat().st_size
+        if suffix != ".3mf" and size > max_triangles * _TEXT_BYTES_PER_TRIANGLE:
+            raise MeshError(f"{path}: {size / 1e6:.0f} MB is more than a {suffix[1:].upper()} file of "
+                            f"{max_triangles} triangles (the most accepted; --max-triangles raises it) needs",
+                            {"too_large": {"size_bytes": size}})
+        if suffix == ".stl":
+            try:  # an ASCII STL must be text: trimesh would guess another encoding (and needs a module for it)
+                path.read_bytes().decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise MeshError(f"{path}: cannot read it as an STL: it starts like an ASCII STL ('solid ...') but "
+                                f"holds bytes that are not text (at byte {exc.start})",
+                                {"unreadable": {"error": str(exc)}}) from None
+        try:
+            loaded = trimesh.load(str(path), process=False, force="mesh")
+        except Exception as exc:  # trimesh raises many types on malformed files
+            raise MeshError(f"{path}: cannot read it as a {suffix[1:].upper()} mesh ({type(exc).__name__}: {exc})",
+                            {"unreadable": {"error": str(exc)}}) from exc
+    if isinstance(loaded, trimesh.Trimesh) and len(loaded.faces) > max_triangles:
+        raise MeshError(f"{path}: {len(loaded.faces)} triangles, more than the {max_triangles} accepted "
+                        "(--max-triangles raises the limit)", {"too_large": {"triangles": len(loaded.faces)}})
     if not isinstance(loaded, trimesh.Trimesh) or len(getattr(loaded, "faces", [])) == 0:
         raise MeshError(f"{path}: holds no triangles (empty or not a {suffix[1:].upper()} mesh)",
                         {"empty": {"count": 0}})
     mesh = trimesh.Trimesh(np.asarray(loaded.vertices, float), np.asarray(loaded.faces, np.int64), process=False)
-    report = {"path": str(path), "format": suffix[1:]}
+    report = {"path": str(path), "format": suffix[1:], "warnings": warnings}
     if suffix == ".stl":
         mesh, n = _merge_exact(mesh)
         report["stl_corners_joined"] = int(n)

@@ -18,13 +18,17 @@ _MESH = typer.Argument(..., help="Mesh file: STL, OBJ, PLY, OFF or 3MF.")
 _SCALE = typer.Option(None, "--scale-to", help="Rescale so the longest side is this many mm.")
 _REPAIR = typer.Option(False, "--repair", help="Repair a mesh that fails the checks (and report it) instead of refusing.")
 _JSON = typer.Option(False, "--json", help="Print a machine-readable JSON report on stdout.")
+# None: design.meshio.DEFAULT_MAX_TRIANGLES (10 million), not repeated here so the CLI starts without trimesh
+_MAX_TRI = typer.Option(None, "--max-triangles", help="Refuse a mesh file with more triangles (default 10 million).")
 
 
-def _load(mesh_path, scale_to, repair):
+def _load(mesh_path, scale_to, repair, max_triangles=None):
     from design.meshio import MeshError, load_mesh
 
     try:
-        return load_mesh(mesh_path, scale_to=scale_to, repair=repair)
+        if max_triangles is None:
+            return load_mesh(mesh_path, scale_to=scale_to, repair=repair)
+        return load_mesh(mesh_path, scale_to=scale_to, repair=repair, max_triangles=max_triangles)
     except MeshError as exc:
         fail(str(exc))
 
@@ -74,12 +78,13 @@ def skeleton(
     scale_to: Optional[float] = _SCALE,
     samples: int = typer.Option(60, "--samples", help="Sample points along the skeleton, shared by branch length."),
     repair: bool = _REPAIR,
+    max_triangles: Optional[int] = _MAX_TRI,
     as_json: bool = _JSON,
 ):
     """Curve skeleton (branches for limbs, fingers, tails) sampled into points with section normals."""
     from design.skeleton import save_skeleton, skeletonize
 
-    m, mrep = _load(mesh, scale_to, repair)
+    m, mrep = _load(mesh, scale_to, repair, max_triangles)
     t0 = time.perf_counter()
     with _status(f"skeleton of {len(m.faces)} faces"):
         skel = skeletonize(m, samples=samples)
@@ -103,6 +108,7 @@ def thickness_field(
     scale_to: Optional[float] = _SCALE,
     repair: bool = _REPAIR,
     report: Optional[Path] = typer.Option(None, "--report", help="Also write a picture of the field (PNG)."),
+    max_triangles: Optional[int] = _MAX_TRI,
     as_json: bool = _JSON,
 ):
     """Wall-thickness field from a target skeleton shape and a thickness model (Eq. 13-14 + diffusion)."""
@@ -115,7 +121,7 @@ def thickness_field(
         from design.models import load_model
     except ImportError as exc:
         fail(f"the thickness models (design.models) are not available: {exc}")
-    m, mrep = _load(mesh, scale_to, repair)
+    m, mrep = _load(mesh, scale_to, repair, max_triangles)
     try:
         skel = load_skeleton(skeleton_path)
         targets = load_target(target, skel)
@@ -166,6 +172,7 @@ def hollow(
     repair: bool = _REPAIR,
     allow_thin: bool = typer.Option(False, "--allow-thin", help="Hollow even where walls are under two cells (warn)."),
     report: Optional[Path] = typer.Option(None, "--report", help="Also write a picture of the field (PNG)."),
+    max_triangles: Optional[int] = _MAX_TRI,
     as_json: bool = _JSON,
 ):
     """Non-uniform hollowing: outer surface plus an inner shell at the field's depth, one closed mesh."""
@@ -174,7 +181,7 @@ def hollow(
     from design.field import read_field_ply, write_field_ply
     from design.hollow import HollowError, hollow as run_hollow
 
-    m, mrep = _load(mesh, scale_to, repair)
+    m, mrep = _load(mesh, scale_to, repair, max_triangles)
     try:
         t = float(thickness)
     except ValueError:
