@@ -14,6 +14,11 @@ why).  Layout, NeXus-flavoured (``NX_class`` on groups, ``units`` on every datas
       sim                  NXcollection the simulator's truth (simulated rigs only)
       notes                NXnote       data: free-form notes as JSON (extra import columns, operator notes)
 
+Every non-scalar dataset carries the fletcher32 checksum filter (so it is chunked); scalars cannot be
+chunked and carry none: the index's sha256 of the whole file covers them (see :mod:`dataset.integrity`).
+Files are written in the HDF5 1.8-1.10 format (:data:`dataset.schema.HDF5_LIBVER`) so that the HDF5 tools
+labs have (h5dump, h5ls, HDFView of HDF5 1.10-1.14) read them.
+
 This module knows nothing about the rig or vision: it stores plain arrays, numbers and dicts.
 """
 
@@ -29,7 +34,9 @@ from typing import Any
 import h5py
 import numpy as np
 
-from dataset.schema import PREFIX, SCHEMA_VERSION, STATUSES, TRACE_UNITS
+from dataset.errors import DamagedFileError
+from dataset.integrity import describe_read_error, unreadable_datasets
+from dataset.schema import HDF5_LIBVER, PREFIX, SCHEMA_VERSION, STATUSES, TRACE_UNITS
 
 #: A sample id is also part of a file name and a URL: letters, digits, ``_`` and ``-`` only.
 SAMPLE_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
@@ -174,7 +181,29 @@ def _group(parent: h5py.Group, name: str, nx_class: str) -> h5py.Group:
 
 
 def _dataset(group: h5py.Group, name: str, value, unit: str, **kwargs) -> h5py.Dataset:
+    arr = np.asarray(value)
+    if arr.ndim > 0 and arr.dtype.kind in "fiub":
+        # a checksum on every array; h5py picks a chunk shape unless the caller gave one.  0-d datasets
+        # cannot be chunked, hence cannot carry the filter: the file's sha256 in the index covers them
+        kwargs.setdefault("fletcher32", True)
     ds = group.create_dataset(name, data=value, **kwargs)
+    ds.attrs["units"] = unit
+    return ds
+
+
+def string_column(group: h5py.Group, name: str, values, unit: str = "") -> h5py.Dataset:
+    """A 1-D column of strings as fixed-length UTF-8 with the fletcher32 checksum.
+
+    Fixed length because a variable-length string dataset keeps its text in a heap outside the dataset's
+    chunks, where fletcher32 does not reach.  Read back as bytes; decode as UTF-8.
+    """
+    raw = [str(v).encode("utf-8") for v in values]
+    width = max([1, *map(len, raw)])
+    ds = group.create_dataset(name, shape=(len(raw),), dtype=h5py.string_dtype("utf-8", width), fletcher32=True)
+    if raw:
+        # written through the low-level call with the file's own type: h5py has no conversion from numpy's
+        # byte strings to a fixed-length UTF-8 type
+        ds.id.write(h5py.h5s.ALL, h5py.h5s.ALL, np.array(raw, dtype=f"S{width}"), mtype=ds.id.get_type())
     ds.attrs["units"] = unit
     return ds
 
@@ -210,12 +239,14 @@ def _write_mapping(group: h5py.Group, mapping: dict) -> None:
                 group.attrs[PREFIX + key] = json.dumps(value, default=_json_default)
 
 
-def _read_mapping(group: h5py.Group) -> dict:
+def _read_mapping(group: h5py.Group, *, skip: tuple[str, ...] = ()) -> dict:
     out: dict[str, Any] = {}
     for key, attr in group.attrs.items():
         if key.startswith(PREFIX):
             out[key[len(PREFIX):]] = str(attr)
     for key, item in group.items():
+        if key in skip:
+            continue
         if isinstance(item, h5py.Group):
             out[key] = json.loads(item["data"][()].decode())
         else:
@@ -229,7 +260,7 @@ def write_test(path: str | Path, entry: TestEntry, *, compression_level: int = 1
 
     ``compression_level`` is the gzip level of the photo (1: fast, about as small as 9 for photos).
     """
-    with h5py.File(path, "w", libver="latest") as f:
+    with h5py.File(path, "w", libver=HDF5_LIBVER) as f:
         f.attrs[PREFIX + "kind"] = "test"
         f.attrs[PREFIX + "schema_version"] = SCHEMA_VERSION
         entry_g = _group(f, "entry", "NXentry")
@@ -273,10 +304,41 @@ def write_test(path: str | Path, entry: TestEntry, *, compression_level: int = 1
 
 
 def read_test(path: str | Path, *, arrays: bool = True) -> TestEntry:
-    """Read one test file.  ``arrays=False`` skips traces, photo and vision arrays (fast, for tables)."""
+    """Read one test file.  ``arrays=False`` skips traces, photo, vision and config (fast, for tables).
+
+    Raises
+    ------
+    DamagedFileError
+        The file does not open, lacks a part or a dataset fails its checksum; the message names the file.
+    """
+    path = Path(path)
+    try:
+        return _read_test(path, arrays=arrays)
+    except DamagedFileError:
+        raise
+    except (FileNotFoundError, PermissionError):
+        raise  # not damage: nothing may be quarantined for it
+    except (OSError, KeyError, ValueError, TypeError, UnicodeDecodeError) as exc:
+        # h5py's errors name neither the file nor the part; this does (a truncated file, a flipped byte)
+        raise DamagedFileError(path.name, f"cannot be read ({_failure(path, exc)})") from exc
+
+
+def _failure(path: Path, exc: BaseException) -> str:
+    """Why ``path`` did not read: the datasets that fail, when the file opens, else the error in words."""
+    try:
+        with h5py.File(path, "r") as f:
+            bad = unreadable_datasets(f)
+    except Exception:  # noqa: BLE001 -- the file does not even open: say what the first error said
+        bad = []
+    if bad:
+        return "; ".join(f"dataset {name} {why}" for name, why in bad[:3])
+    return describe_read_error(exc)
+
+
+def _read_test(path: Path, *, arrays: bool) -> TestEntry:
     with h5py.File(path, "r") as f:
         if f.attrs.get(PREFIX + "kind") != "test":
-            raise ValueError(f"{path}: not a bendlab test file (no {PREFIX}kind='test' attribute)")
+            raise DamagedFileError(path.name, f"not a bendlab test file (no {PREFIX}kind='test' attribute)")
         e = f["entry"]
         kw: dict[str, Any] = {}
         for name in _ATTR_FIELDS:
@@ -294,8 +356,8 @@ def read_test(path: str | Path, *, arrays: bool = True) -> TestEntry:
             kw["sim"] = _read_mapping(e["sim"])
         kw["notes"] = json.loads(e["notes/data"][()].decode())
         if "photo" in e:
-            info = {k: v for k, v in _read_mapping(e["photo"]).items() if k != "data"}
-            kw["photo_info"] = info
+            # the attributes and small numbers only: reading the group's "data" would decode the photo
+            kw["photo_info"] = _read_mapping(e["photo"], skip=("data",))
         if arrays:
             if "traces" in e:
                 kw["traces"] = {k: ds[()] for k, ds in e["traces"].items()}

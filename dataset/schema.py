@@ -10,6 +10,11 @@ from __future__ import annotations
 #: Version of the on-disk layout.  Bump on any change a reader must know about.
 SCHEMA_VERSION = "1.0"
 
+#: HDF5 file-format bounds of every file we write (``h5py.File(..., libver=HDF5_LIBVER)``).  Not
+#: "latest": files in the HDF5 2.0 format (what recent h5py bundles) do not open in the HDF5 1.10-1.14
+#: tools labs have (Debian's h5dump 1.10).  v110 is the lowest upper bound that has SWMR, should we need it.
+HDF5_LIBVER = ("earliest", "v110")
+
 #: Attribute prefix for our own (non-NeXus) attributes.
 PREFIX = "bendlab_"
 

@@ -28,6 +28,8 @@ import json
 import logging
 import math
 import os
+import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
@@ -36,8 +38,10 @@ import numpy as np
 import pandas as pd
 
 from dataset.atomic import TEMP_PREFIX, atomic_path, write_text_atomic
-from dataset.record import TestEntry, read_test, write_test
-from dataset.schema import (METADATA_KEYS, PREFIX, SAMPLE_COLUMNS, SCHEMA_VERSION, SIM_COLUMNS,
+from dataset.errors import CampaignError, DamagedFileError
+from dataset.integrity import describe_read_error, file_sha256, quarantine, quarantined_names, unreadable_datasets, writer_active
+from dataset.record import TestEntry, read_test, string_column, write_test
+from dataset.schema import (HDF5_LIBVER, METADATA_KEYS, PREFIX, SAMPLE_COLUMNS, SCHEMA_VERSION, SIM_COLUMNS,
                             SIM_TRUTH_KEYS)
 
 log = logging.getLogger(__name__)
@@ -45,9 +49,10 @@ log = logging.getLogger(__name__)
 META_NAME = "campaign.json"
 LOCK_NAME = ".lock"
 
-
-class CampaignError(ValueError):
-    """A campaign path that cannot be used (missing, not a campaign, locked by another writer)."""
+#: How long a writer retries the campaign's lock before saying another process holds it, s.  A reader's
+#: :func:`dataset.integrity.writer_active` probe holds a shared lock for microseconds; this keeps such a
+#: probe from ever turning a writer away.
+LOCK_RETRY_S = 1.0
 
 
 def _utc_now() -> str:
@@ -67,16 +72,61 @@ def test_files(folder: Path) -> list[Path]:
     if not folder.is_dir():
         return []
     return sorted(p for p in folder.iterdir()
-                  if p.suffix == ".h5" and not p.name.startswith(TEMP_PREFIX))
+                  if p.suffix == ".h5" and not p.name.startswith(TEMP_PREFIX) and p.is_file())
 
 
-def read_meta(path: str | Path) -> dict:
+def index_metadata(path: str | Path, *, as_stored: bool = False) -> dict | None:
+    """The campaign metadata the campaign file keeps, or None when it cannot be read.
+
+    ``as_stored=False``: with the figures derived from the tests (``updated_at``, ``force_target_n``, ...).
+    ``as_stored=True``: the copy of ``campaign.json`` itself (indexes written before that copy was kept
+    give the derived one without ``updated_at``).
+    """
+    try:
+        with h5py.File(path, "r") as f:
+            attrs = f["entry"].attrs
+            if as_stored and PREFIX + "campaign_json" in attrs:
+                return json.loads(attrs[PREFIX + "campaign_json"])
+            meta = json.loads(attrs[PREFIX + "metadata"])
+    except (OSError, KeyError, ValueError, TypeError):
+        return None
+    if as_stored:
+        meta.pop("updated_at", None)
+    return meta
+
+
+def read_meta_report(path: str | Path) -> tuple[dict, str]:
+    """Campaign metadata and, when ``campaign.json`` is damaged, why (``""`` when it reads).
+
+    A damaged ``campaign.json`` (truncated, not JSON) is replaced by the copy the campaign file keeps; with
+    no readable copy either, :class:`CampaignError` says so.  A missing one means "not a campaign".
+    """
     folder = tests_dir(path)
     meta_path = folder / META_NAME
     if not meta_path.is_file():
         raise CampaignError(f"{path}: not a campaign (no {meta_path}); create one with "
                             "`bendlab campaign run` or `bendlab dataset import`")
-    return json.loads(meta_path.read_text(encoding="utf-8"))
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+        if not isinstance(meta, dict):
+            raise ValueError("not a JSON object")
+        return meta, ""
+    except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError is a ValueError
+        why = f"{meta_path} is damaged ({type(exc).__name__}: {exc})"
+    copy = index_metadata(path, as_stored=True)
+    if copy is None:
+        raise CampaignError(f"{why}, and the campaign file {path} holds no readable copy of it; "
+                            f"restore {META_NAME} from a backup") from None
+    return copy, why
+
+
+def read_meta(path: str | Path) -> dict:
+    """Campaign metadata from ``campaign.json``, or from the index's copy (with a warning) if it is damaged."""
+    meta, why = read_meta_report(path)
+    if why:
+        log.warning("%s; using the copy the campaign file keeps (`bendlab dataset check --repair` "
+                    "restores it)", why)
+    return meta
 
 
 def choose_sample_entries(entries: Iterable[TestEntry]) -> dict[str, TestEntry]:
@@ -123,15 +173,35 @@ def _derived_meta(meta: dict, entries: list[TestEntry]) -> dict:
     return out
 
 
-def write_index(path: str | Path, meta: dict, entries: list[TestEntry]) -> None:
-    """Replace the campaign file at ``path`` with an index of ``entries`` (atomically)."""
+#: What the index records of each stored test file: (sha256 hex digest, size in bytes).
+FileStamp = tuple[str, int]
+
+
+def stamp_of(path: str | Path) -> FileStamp:
+    """The (sha256, size) the index records of a test file."""
+    return file_sha256(path), os.stat(path).st_size
+
+
+def write_index(path: str | Path, meta: dict, entries: list[TestEntry],
+                stamps: dict[str, FileStamp] | None = None) -> None:
+    """Replace the campaign file at ``path`` with an index of ``entries`` (atomically).
+
+    ``stamps`` maps a test file's name to its (sha256, size) as stored; a file missing from it is hashed
+    now.  Every dataset carries the fletcher32 checksum (strings are fixed-length for that; see
+    :func:`dataset.record.string_column`).
+    """
     path = Path(path)
     folder = tests_dir(path)
+    campaign_json = json.dumps(meta, sort_keys=True)  # as campaign.json holds it: the copy to restore from
     meta = _derived_meta(meta, entries)
     frame = samples_frame(entries, simulated=bool(meta.get("simulated")), order=meta.get("plan", ()))
-    str_dt = h5py.string_dtype("utf-8")
+    rows = sorted(entries, key=lambda e: (e.sample_id, e.attempt))
+    stamps = dict(stamps or {})
+    for e in rows:
+        if e.file_name not in stamps:
+            stamps[e.file_name] = stamp_of(folder / e.file_name)
     with atomic_path(path) as tmp:
-        with h5py.File(tmp, "w", libver="latest") as f:
+        with h5py.File(tmp, "w", libver=HDF5_LIBVER) as f:
             f.attrs[PREFIX + "kind"] = "campaign"
             f.attrs[PREFIX + "schema_version"] = SCHEMA_VERSION
             entry = f.create_group("entry")
@@ -140,19 +210,19 @@ def write_index(path: str | Path, meta: dict, entries: list[TestEntry]) -> None:
                 value = meta.get(key)
                 entry.attrs[PREFIX + key] = "" if value is None else value
             entry.attrs[PREFIX + "metadata"] = json.dumps(meta, sort_keys=True)
+            entry.attrs[PREFIX + "campaign_json"] = campaign_json
             samples = entry.create_group("samples")
             samples.attrs["NX_class"] = "NXcollection"
             units = {name: unit for name, unit, _ in SAMPLE_COLUMNS + SIM_COLUMNS}
             for name in frame.columns:
                 col = frame[name]
                 if col.dtype == object:
-                    ds = samples.create_dataset(name, data=np.array(col.tolist(), dtype=object), dtype=str_dt)
+                    string_column(samples, name, col.tolist(), units[name])
                 else:
-                    ds = samples.create_dataset(name, data=col.to_numpy(dtype=np.float64))
-                ds.attrs["units"] = units[name]
+                    ds = samples.create_dataset(name, data=col.to_numpy(dtype=np.float64), fletcher32=True)
+                    ds.attrs["units"] = units[name]
             tests = entry.create_group("tests")
             tests.attrs["NX_class"] = "NXcollection"
-            rows = sorted(entries, key=lambda e: (e.sample_id, e.attempt))
             for e in rows:
                 tests[e.test_id] = h5py.ExternalLink(f"{folder.name}/{e.file_name}", "/entry")
             attempts = entry.create_group("attempts")
@@ -161,27 +231,42 @@ def write_index(path: str | Path, meta: dict, entries: list[TestEntry]) -> None:
                                  ("sample_id", [e.sample_id for e in rows]),
                                  ("status", [e.status for e in rows]),
                                  ("reason", [e.reason for e in rows]),
-                                 ("file", [e.file_name for e in rows])):
-                ds = attempts.create_dataset(name, data=np.array(values, dtype=object), dtype=str_dt)
-                ds.attrs["units"] = ""
-            ds = attempts.create_dataset("attempt", data=np.array([e.attempt for e in rows], dtype=np.int64))
-            ds.attrs["units"] = ""
-            ds = attempts.create_dataset("interrupted", data=np.array([e.interrupted for e in rows], dtype=bool))
-            ds.attrs["units"] = ""
+                                 ("file", [e.file_name for e in rows]),
+                                 ("sha256", [stamps[e.file_name][0] for e in rows])):
+                string_column(attempts, name, values)
+            for name, values, dtype, unit in (
+                    ("attempt", [e.attempt for e in rows], np.int64, ""),
+                    ("interrupted", [e.interrupted for e in rows], bool, ""),
+                    ("size_bytes", [stamps[e.file_name][1] for e in rows], np.int64, "bytes")):
+                ds = attempts.create_dataset(name, data=np.array(values, dtype=dtype), fletcher32=True)
+                ds.attrs["units"] = unit
 
 
-def scan(path: str | Path) -> list[TestEntry]:
-    """Read every finished test file of a campaign (scalars only)."""
-    return [read_test(p, arrays=False) for p in test_files(tests_dir(path))]
+def _text(raw) -> list[str]:
+    return [x.decode("utf-8") if isinstance(x, bytes) else str(x) for x in raw]
+
+
+def index_stamps(path: str | Path) -> dict[str, FileStamp | None] | None:
+    """Test files the campaign file lists, each with the (sha256, size) it recorded.
+
+    None when the campaign file is missing or unreadable; a file's stamp is None in an index written
+    before stamps were recorded.
+    """
+    try:
+        with h5py.File(path, "r") as f:
+            g = f["entry/attempts"]
+            files = _text(g["file"][()])
+            if "sha256" in g and "size_bytes" in g:
+                return dict(zip(files, zip(_text(g["sha256"][()]), (int(n) for n in g["size_bytes"][()]))))
+            return {name: None for name in files}
+    except (OSError, KeyError, ValueError, TypeError):
+        return None
 
 
 def indexed_files(path: str | Path) -> list[str] | None:
     """File names the campaign file lists, or None when it is missing or unreadable."""
-    try:
-        with h5py.File(path, "r") as f:
-            return [x.decode() if isinstance(x, bytes) else str(x) for x in f["entry/attempts/file"][()]]
-    except (OSError, KeyError):
-        return None
+    stamps = index_stamps(path)
+    return None if stamps is None else list(stamps)
 
 
 def is_fresh(path: str | Path) -> bool:
@@ -190,9 +275,100 @@ def is_fresh(path: str | Path) -> bool:
     return listed is not None and sorted(listed) == [p.name for p in test_files(tests_dir(path))]
 
 
+@dataclass(frozen=True)
+class ScanReport:
+    """What :func:`scan_report` found: the readable tests, and the damaged files as (file name, reason)."""
+
+    entries: list[TestEntry]
+    damaged: list[tuple[str, str]]
+
+
+def _size_problem(p: Path, stamp: FileStamp | None) -> str:
+    if stamp is None:
+        return ""
+    size = p.stat().st_size
+    if size != stamp[1]:
+        return f"is {size} bytes, the index recorded {stamp[1]} when it was stored (truncated or replaced)"
+    return ""
+
+
+def scan_report(path: str | Path) -> ScanReport:
+    """Read every finished test file of a campaign (scalars only), keeping apart those that are damaged.
+
+    Damaged: does not read, or its size differs from what the index recorded.  This does not read the
+    arrays nor hash the files (:func:`damaged_files` with ``verify=True`` does).
+    """
+    stamps = index_stamps(path) or {}
+    entries: list[TestEntry] = []
+    damaged: list[tuple[str, str]] = []
+    for p in test_files(tests_dir(path)):
+        try:
+            e = read_test(p, arrays=False)
+        except DamagedFileError as exc:
+            damaged.append((p.name, exc.reason))
+            continue
+        why = _size_problem(p, stamps.get(p.name))
+        if why:
+            damaged.append((p.name, why))
+        else:
+            entries.append(e)
+    return ScanReport(entries, damaged)
+
+
+def _warn_damaged(path, damaged: list[tuple[str, str]]) -> None:
+    for name, why in damaged:
+        log.warning("%s: test file %s is damaged (%s); left out; `bendlab dataset check --repair` moves it to "
+                    "quarantine", path, name, why)
+
+
+def scan(path: str | Path) -> list[TestEntry]:
+    """Read every finished test file of a campaign (scalars only); damaged ones are left out with a warning."""
+    report = scan_report(path)
+    _warn_damaged(path, report.damaged)
+    return report.entries
+
+
+def verify_file(p: Path, stamp: FileStamp | None) -> str:
+    """Why the test file ``p`` is damaged (``""`` if it is not): size and sha256 against the index's
+    ``stamp``, then every dataset read in full (fletcher32).  Reads the whole file."""
+    try:
+        with h5py.File(p, "r") as f:
+            bad = unreadable_datasets(f)
+    except OSError as exc:
+        return f"cannot be read ({describe_read_error(exc)})"
+    if bad:
+        return "cannot be read (" + "; ".join(f"dataset {name} {reason}" for name, reason in bad[:3]) + ")"
+    why = _size_problem(p, stamp)
+    if why:
+        return why
+    if stamp is not None and file_sha256(p) != stamp[0]:
+        return "its content differs from what the index recorded when it was stored (sha256 mismatch)"
+    return ""
+
+
+def damaged_files(path: str | Path, *, verify: bool = False) -> list[tuple[str, str]]:
+    """The damaged test files of a campaign as (file name, reason), sorted by name.
+
+    ``verify=False`` (fast, about a millisecond per test): files that do not read or whose size differs
+    from the index's record.  ``verify=True`` (reads every byte): also files whose sha256 differs from the
+    index's record or with a dataset that fails its fletcher32 checksum.
+    """
+    report = scan_report(_require(path))
+    damaged = dict(report.damaged)
+    if verify:
+        stamps = index_stamps(path) or {}
+        folder = tests_dir(path)
+        for e in report.entries:
+            why = verify_file(folder / e.file_name, stamps.get(e.file_name))
+            if why:
+                damaged[e.file_name] = why
+    return sorted(damaged.items())
+
+
 def rebuild_index(path: str | Path) -> None:
     """Rebuild the campaign file from its folder (what a writer does after each test)."""
-    write_index(path, read_meta(path), scan(path))
+    with CampaignWriter.open(path) as w:
+        w._write_index()
 
 
 class CampaignWriter:
@@ -207,25 +383,63 @@ class CampaignWriter:
         self.folder = tests_dir(self.path)
         self._lock_fd: int | None = None
         self._lock()
-        self.meta = read_meta(self.path)
+        try:
+            self._open()
+        except BaseException:
+            self.close()
+            raise
+
+    def _open(self) -> None:
+        self.meta, meta_damage = read_meta_report(self.path)
         for p in self.folder.iterdir():
             if p.name.startswith(TEMP_PREFIX):
                 log.info("removing leftover of an interrupted write: %s", p)
                 p.unlink()
         for p in self.path.parent.glob(f"{TEMP_PREFIX}*-{self.path.name}"):
             p.unlink()
-        self._entries = {e.file_name: e for e in scan(self.path)}
-        if not is_fresh(self.path):
+        #: what was found damaged and moved to quarantine by this open: (file name, reason, new path)
+        self.quarantined: list[tuple[str, str, Path]] = []
+        if meta_damage:
+            # the index's copy is current (the index is rebuilt after every metadata change): restore it,
+            # keeping the damaged file aside
+            moved = quarantine(self.folder, META_NAME, meta_damage)
+            self.quarantined.append((META_NAME, meta_damage, moved))
+            write_text_atomic(self.folder / META_NAME, json.dumps(self.meta, indent=2, sort_keys=True))
+            log.warning("%s; restored it from the copy in %s (the damaged one is %s)", meta_damage, self.path, moved)
+        listed = index_stamps(self.path) or {}
+        report = scan_report(self.path)
+        # a damaged file cannot stay among the tests: it would be read as missing, its sample retested under
+        # the same attempt number, and the index would lag forever
+        for name, why in report.damaged:
+            self._quarantine(name, why)
+        self._entries = {e.file_name: e for e in report.entries}
+        self._stamps: dict[str, FileStamp] = {}
+        for name in self._entries:
+            stamp = listed.get(name)
+            # reuse what the index recorded at store time (hashing again would bless a changed file)
+            self._stamps[name] = stamp if stamp is not None else stamp_of(self.folder / name)
+        if report.damaged or not is_fresh(self.path) or any(v is None for v in listed.values()):
             self._write_index()
+
+    def _quarantine(self, name: str, why: str) -> None:
+        moved = quarantine(self.folder, name, why)
+        self.quarantined.append((name, why, moved))
+        log.warning("%s: test file %s is damaged (%s); moved it to %s", self.path, name, why, moved)
 
     def _lock(self) -> None:
         fd = os.open(self.folder / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            raise CampaignError(f"{self.path}: another process is writing this campaign; "
-                                "wait for it to finish or stop it first") from None
+        deadline = time.monotonic() + LOCK_RETRY_S
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() < deadline:  # maybe a reader's momentary probe (see LOCK_RETRY_S)
+                    time.sleep(0.02)
+                    continue
+                os.close(fd)
+                raise CampaignError(f"{self.path}: another process is writing this campaign; "
+                                    "wait for it to finish or stop it first") from None
         self._lock_fd = fd
 
     @classmethod
@@ -257,7 +471,11 @@ class CampaignWriter:
         return sorted(self._entries.values(), key=lambda e: (e.sample_id, e.attempt))
 
     def next_attempt(self, sample_id: str) -> int:
-        return 1 + max((e.attempt for e in self._entries.values() if e.sample_id == sample_id), default=0)
+        """The attempt number of the sample's next test: after every stored and every quarantined one, so
+        a test id never names two different tests."""
+        attempts = [e.attempt for e in self._entries.values() if e.sample_id == sample_id]
+        attempts += [a for s, a in map(_split_test_file, quarantined_names(self.folder)) if s == sample_id]
+        return 1 + max(attempts, default=0)
 
     def add_test(self, entry: TestEntry) -> Path:
         """Store one test durably and update the index; returns the test file's path."""
@@ -267,7 +485,9 @@ class CampaignWriter:
                                 f"use attempt {self.next_attempt(entry.sample_id)}")
         with atomic_path(target) as tmp:
             write_test(tmp, entry)
+            stamp = stamp_of(tmp)  # hashed before it becomes a test, from the bytes just written and fsynced
         self._entries[entry.file_name] = read_test(target, arrays=False)
+        self._stamps[entry.file_name] = stamp
         self._write_index()
         return target
 
@@ -278,7 +498,7 @@ class CampaignWriter:
         self._write_index()
 
     def _write_index(self) -> None:
-        write_index(self.path, self.meta, self.entries())
+        write_index(self.path, self.meta, self.entries(), self._stamps)
 
     def close(self) -> None:
         if self._lock_fd is not None:
@@ -292,6 +512,14 @@ class CampaignWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _split_test_file(name: str) -> tuple[str, int]:
+    """``"S07.2.h5"`` (or a quarantined ``"S07.2.h5.3"``) -> ``("S07", 2)``; ``("", 0)`` for other names."""
+    parts = name.split(".")
+    if len(parts) >= 3 and parts[2] == "h5" and parts[1].isdigit():
+        return parts[0], int(parts[1])
+    return "", 0
 
 
 def _software_version() -> str:
@@ -332,34 +560,70 @@ def load(path: str | Path) -> pd.DataFrame:
     """
     p = _require(path)
     meta = read_meta(p)
-    if is_fresh(p):
-        with h5py.File(p, "r") as f:
-            g = f["entry/samples"]
-            cols = SAMPLE_COLUMNS + (SIM_COLUMNS if meta.get("simulated") else ())
-            data = {}
-            for name, _, kind in cols:
-                raw = g[name][()]
-                data[name] = (pd.Series([x.decode() if isinstance(x, bytes) else str(x) for x in raw], dtype="object")
-                              if kind == "str" else pd.Series(raw, dtype="float64"))
-            return pd.DataFrame(data)
-    log.warning("%s: the campaign file lags behind its test folder; reading the test files "
-                "(run `bendlab dataset check --repair` to rebuild it)", p)
+    stamps = index_stamps(p)
+    folder = tests_dir(p)
+    if stamps is not None and sorted(stamps) == [f.name for f in test_files(folder)]:
+        # the fast path: the index only.  Sizes are a free check (the folder is listed anyway) that catches a
+        # truncated test file; the index's row stays what was recorded when the test was stored
+        _warn_damaged(p, [(name, why) for name, stamp in stamps.items()
+                          if (why := _size_problem(folder / name, stamp))])
+        try:
+            return _read_samples(p, meta)
+        except (OSError, KeyError, ValueError) as exc:
+            log.warning("%s: the campaign file's samples table cannot be read (%s); reading the test files "
+                        "(`bendlab dataset check --repair` rebuilds it)", p, exc)
+    else:
+        log.warning("%s", lag_message(p))
     return samples_frame(scan(p), simulated=bool(meta.get("simulated")), order=meta.get("plan", ()))
 
 
+def _read_samples(p: Path, meta: dict) -> pd.DataFrame:
+    with h5py.File(p, "r") as f:
+        g = f["entry/samples"]
+        cols = SAMPLE_COLUMNS + (SIM_COLUMNS if meta.get("simulated") else ())
+        data = {}
+        for name, _, kind in cols:
+            raw = g[name][()]
+            data[name] = (pd.Series(_text(raw), dtype="object") if kind == "str"
+                          else pd.Series(raw, dtype="float64"))
+        return pd.DataFrame(data)
+
+
+def lag_message(path: str | Path) -> str:
+    """What to say when the campaign file does not list exactly the test files of its folder.
+
+    While a writer holds the campaign's lock that is its normal state between storing a test and
+    re-indexing: say the campaign is being written, not that it needs repair.
+    """
+    p = Path(path)
+    if writer_active(tests_dir(p), LOCK_NAME):
+        return (f"{p}: the campaign is being written (a writer holds its lock); reading the test files, "
+                "the campaign file catches up after each test")
+    if not p.exists():
+        return f"{p}: the campaign file is missing; reading the test files (`bendlab dataset check --repair` rebuilds it)"
+    return (f"{p}: the campaign file lags behind its test folder; reading the test files "
+            "(run `bendlab dataset check --repair` to rebuild it)")
+
+
 def load_metadata(path: str | Path) -> dict:
-    """Campaign metadata (keys of :data:`dataset.schema.METADATA_KEYS`, plus ``plan`` and extras)."""
+    """Campaign metadata (keys of :data:`dataset.schema.METADATA_KEYS`, plus ``plan`` and extras).
+
+    From ``campaign.json``, or the copy the campaign file keeps (with a warning) when that is damaged.
+    """
     p = _require(path)
     meta = read_meta(p)  # the truth; the index holds the figures derived from the tests
     if is_fresh(p):
-        with h5py.File(p, "r") as f:
-            stored = json.loads(f["entry"].attrs[PREFIX + "metadata"])
-        return {**meta, **{k: stored.get(k) for k in ("force_target_n", "free_length_mm", "updated_at")}}
+        stored = index_metadata(p)
+        if stored is not None:
+            return {**meta, **{k: stored.get(k) for k in ("force_target_n", "free_length_mm", "updated_at")}}
     return _derived_meta(meta, scan(p))
 
 
 def list_tests(path: str | Path) -> pd.DataFrame:
-    """Every stored attempt: test_id, sample_id, attempt, status, reason, interrupted, started/finished."""
+    """Every stored attempt: test_id, sample_id, attempt, status, reason, interrupted, started/finished.
+
+    Damaged test files are left out, with a warning naming each (:func:`damaged_files` lists them).
+    """
     entries = scan(_require(path))
     rows = [{"test_id": e.test_id, "sample_id": e.sample_id, "attempt": e.attempt, "status": e.status,
              "reason": e.reason, "interrupted": e.interrupted, "started_at": e.started_at,
@@ -369,7 +633,16 @@ def list_tests(path: str | Path) -> pd.DataFrame:
 
 
 def load_test(path: str | Path, test_id: str, *, arrays: bool = True) -> TestEntry:
-    """One stored test by id (``"S07.1"``, or a sample id for the attempt that represents it)."""
+    """One stored test by id (``"S07.1"``, or a sample id for the attempt that represents it).
+
+    Raises
+    ------
+    KeyError
+        No such test.
+    DamagedFileError
+        Its file is damaged (does not read, a checksum fails, or its size differs from the index's record);
+        the message names the file.  Other tests of the campaign still load.
+    """
     p = _require(path)
     folder = tests_dir(p)
     target = folder / f"{test_id}.h5"
@@ -380,4 +653,8 @@ def load_test(path: str | Path, test_id: str, *, arrays: bool = True) -> TestEnt
         target = folder / chosen.file_name
     if target.parent != folder or not target.is_file():
         raise KeyError(f"{p}: no test {test_id!r}")
-    return read_test(target, arrays=arrays)
+    entry = read_test(target, arrays=arrays)
+    why = _size_problem(target, (index_stamps(p) or {}).get(target.name))
+    if why:
+        raise DamagedFileError(target.name, why)
+    return entry

@@ -42,12 +42,15 @@ def test_missing_units_and_duplicate_ok_tests_are_problems(tmp_path):
     path = _campaign(tmp_path)
     folder = dataset.tests_dir(path)
     dataset.write_test(folder / "S01.2.h5", make_entry("S01", 2))
-    with h5py.File(folder / "S03.1.h5", "a") as f:
+    # written outside a writer, so not yet indexed: repair indexes it (editing an indexed file would be
+    # damage, its sha256 no longer the one recorded: see tests/integrity)
+    dataset.write_test(folder / "S04.1.h5", make_entry("S04"))
+    with h5py.File(folder / "S04.1.h5", "a") as f:
         del f["entry/results/force_n"].attrs["units"]
     dataset.repair(path)
     problems = dataset.check(path).problems
     assert "sample S01: 2 ok tests (duplicates)" in problems
-    assert any("S03.1.h5: no units" in p and "results/force_n" in p for p in problems), problems
+    assert any("S04.1.h5: no units" in p and "results/force_n" in p for p in problems), problems
 
 
 def test_not_a_campaign(tmp_path):
