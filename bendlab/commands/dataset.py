@@ -248,6 +248,31 @@ def run_cmd(
         raise typer.Exit(EXIT_FAILED)
 
 
+class _warnings_collected:
+    """Collect the dataset layer's logged warnings (a damaged ``campaign.json`` read from the index's copy)
+    as text, instead of letting them reach the console as log records."""
+
+    def __enter__(self) -> list[str]:
+        import logging
+
+        self.notes: list[str] = []
+        notes = self.notes
+
+        class _Collect(logging.Handler):
+            def emit(self, record):
+                notes.append(record.getMessage())
+
+        self.handler = _Collect(logging.WARNING)
+        self.logger = logging.getLogger("dataset")
+        self.logger.addHandler(self.handler)
+        self.propagate, self.logger.propagate = self.logger.propagate, False
+        return notes
+
+    def __exit__(self, *exc) -> None:
+        self.logger.removeHandler(self.handler)
+        self.logger.propagate = self.propagate
+
+
 def _open_error(exc: Exception, path: Path):
     # campaign errors name the path already
     fail(str(exc) if str(path) in str(exc) else f"{path}: {exc}")
@@ -259,12 +284,18 @@ def show_cmd(path: Path = typer.Argument(..., help="Campaign file (.h5)."),
     """Summary table of a campaign's samples."""
     import dataset
 
-    try:
-        meta, table = dataset.load_metadata(path), dataset.load(path)
-    except (dataset.CampaignError, OSError) as exc:
-        _open_error(exc, path)
+    with _warnings_collected() as notes:
+        try:
+            meta, table = dataset.load_metadata(path), dataset.load(path)
+            damaged = dataset.damaged_files(path)
+        except (dataset.CampaignError, OSError) as exc:
+            _open_error(exc, path)
+    meta_note = [n for n in notes if "campaign.json" in n]
     if as_json:
-        print_json({"metadata": meta, "samples": table.to_dict(orient="records")})
+        print_json({"metadata": meta, "samples": table.to_dict(orient="records"),
+                    "damaged": [{"file": f, "reason": r} for f, r in damaged], "warnings": meta_note})
+        if damaged or meta_note:
+            raise typer.Exit(EXIT_FAILED)
         return
     from rich.console import Console
     from rich.table import Table
@@ -287,24 +318,44 @@ def show_cmd(path: Path = typer.Argument(..., help="Campaign file (.h5)."),
     for r in table.itertuples():
         if r.status != "ok":  # reasons are long: one line each, under the table
             console.print(f"{r.sample_id} {r.status}: {r.reason}", highlight=False)
+    # damage goes to stderr and the exit code, so that a script notices although the table printed
+    for n in meta_note:
+        typer.echo(f"warning: {n}", err=True)
+    for name, why in damaged:
+        typer.echo(f"warning: test file {name} is damaged ({why}); its row is what the index recorded; "
+                   "`bendlab dataset check --repair` moves it to quarantine", err=True)
+    if damaged or meta_note:
+        raise typer.Exit(EXIT_FAILED)
 
 
 @dataset_app.command("check")
 def check_cmd(path: Path = typer.Argument(..., help="Campaign file (.h5)."),
               repair: bool = typer.Option(False, "--repair", help="Rebuild the campaign file from its test files first."),
               as_json: bool = typer.Option(False, "--json", help="Print the report as JSON.")):
-    """Check schema and integrity; exit 1 when there are problems."""
+    """Check schema, checksums and integrity; exit 1 when there are problems.
+
+    --repair first moves damaged files to <campaign>.tests/quarantine/ (never deletes), restores a damaged
+    campaign.json from the copy in the campaign file, and rebuilds the campaign file from the test files.
+    """
     import dataset
 
+    repaired = None
     if repair:
-        try:
-            dataset.repair(path)
-        except (dataset.CampaignError, OSError) as exc:
-            _open_error(exc, path)
+        with _warnings_collected():  # what repair did is printed below, once
+            try:
+                repaired = dataset.repair(path)
+            except (dataset.CampaignError, OSError) as exc:
+                _open_error(exc, path)
     report = dataset.check(path)
     if as_json:
-        print_json(report.to_json_dict())
+        out = report.to_json_dict()
+        if repaired is not None:
+            out["quarantined"] = [{"file": n, "reason": why, "moved_to": dest} for n, why, dest in repaired.quarantined]
+        print_json(out)
     else:
+        for name, why, dest in (repaired.quarantined if repaired else ()):
+            typer.echo(f"repaired: moved {name} to {dest} ({why})" + (
+                "; restored campaign.json from the copy in the campaign file" if name == "campaign.json" else ""))
         for p in report.problems:
             typer.echo(f"problem: {p}")
         for w in report.warnings:
