@@ -219,14 +219,13 @@ def build_app(settings: ServiceSettings) -> FastAPI:
         return entries, problems
 
     def damage(path: Path, links: list[DamagedFile]) -> list[DamagedFile]:
-        if damaged_files is not None:
+        # the dataset layer's report opens every test file, links out of the folder too: only without them
+        if damaged_files is not None and not links:
             try:
-                found = [DamagedFile(file=str(f), reason=str(r).replace(str(root), "<data>"))
-                         for f, r in damaged_files(path)]
+                return [DamagedFile(file=str(f), reason=str(r).replace(str(root), "<data>"))
+                        for f, r in damaged_files(path)]
             except _DAMAGE as exc:
                 log.warning("%s: cannot list its damaged files: %s", path, exc)
-                found = []
-            return links + [d for d in found if d.file not in {x.file for x in links}]
         return scan(path)[1]
 
     def stored_meta(path: Path, name: str) -> dict:

@@ -144,7 +144,7 @@ def test_a_truncated_test_file_is_reported_and_the_rest_served(folders):
         r = c.get(url)
         assert r.status_code == 409, url
         detail = r.json()["detail"]
-        assert "S01.1.h5" in detail and "damaged" in detail.lower() or "cannot be served" in detail, detail
+        assert "S01.1.h5" in detail and ("damaged" in detail or "cannot be served" in detail), detail
         assert str(data) not in detail  # the reason says what failed, never where the folder lies
     listing = c.get("/campaigns")
     assert listing.status_code == 200
