@@ -180,8 +180,10 @@ def build_app(settings: ServiceSettings) -> FastAPI:
         return p.relative_to(root).as_posix()
 
     def clean(exc: Exception) -> str:
-        # a reason goes to clients: say what failed, but never where the data folder lies on the server
-        return f"{type(exc).__name__}: {exc}".replace(str(root), "<data>")
+        # a reason goes to clients: say what failed, but never where the data folder lies on the server.
+        # dataset.DamagedFileError carries its own reason (its message starts with the file, named anyway)
+        reason = getattr(exc, "reason", None) if getattr(exc, "file", None) else None
+        return (str(reason) if reason else f"{type(exc).__name__}: {exc}").replace(str(root), "<data>")
 
     def campaign_path(name: str) -> Path:
         if not NAME_RE.fullmatch(name):
@@ -277,8 +279,9 @@ def build_app(settings: ServiceSettings) -> FastAPI:
                 mine = [d for d in problems if d.file.startswith(f"{test_id}.")]
                 if mine:
                     raise HTTPException(403 if all(d.reason == _LINK_OUT for d in mine) else 409,
-                                        f"sample {test_id!r} of campaign {name!r}: no test file can be served ("
-                                        + "; ".join(f"{d.file}: {d.reason}" for d in mine) + ")")
+                                        f"sample {test_id!r} of campaign {name!r}: no test file can be served: "
+                                        + "; ".join(f"{d.file} {d.reason}" if d.reason == _LINK_OUT
+                                                    else f"{d.file} is damaged ({d.reason})" for d in mine))
                 raise HTTPException(404, f"no test of sample {test_id!r} in campaign {name!r}; "
                                          f"GET /campaigns/{name}/tests lists them")
             target = folder / chosen.file_name
