@@ -257,8 +257,12 @@ def check(path: str | Path) -> CheckReport:
         if writing:
             warnings.append(lag_message(path))
         elif path.exists():
-            problems.append(f"{path}: the campaign file does not open as a bendlab campaign; "
-                            "run `bendlab dataset check --repair` to rebuild it from the test files")
+            bad = _index_unreadable(path)
+            problems.extend(f"{path}: dataset {name} {why}; `bendlab dataset check --repair` rebuilds the "
+                            "campaign file from the test files" for name, why in bad)
+            if not bad:
+                problems.append(f"{path}: the campaign file does not open as a bendlab campaign; "
+                                "run `bendlab dataset check --repair` to rebuild it from the test files")
         else:
             problems.append(f"{path}: the campaign file is missing; run `bendlab dataset check --repair`")
     else:
@@ -289,6 +293,15 @@ def check(path: str | Path) -> CheckReport:
     return CheckReport(str(path), problems=tuple(problems), warnings=tuple(warnings), n_tests=len(entries),
                        n_samples=len(frame), n_ok=int((frame["status"] == "ok").sum()), n_planned=len(plan),
                        damaged=tuple(damaged))
+
+
+def _index_unreadable(path: Path) -> list[tuple[str, str]]:
+    """The index's datasets that fail to read (a checksum), or [] when it does not open at all."""
+    try:
+        with h5py.File(path, "r") as f:
+            return unreadable_datasets(f)
+    except OSError:
+        return []
 
 
 def _check_index(path: Path, meta: dict, frame, *, exact: bool, skip: set[str],

@@ -152,6 +152,16 @@ def test_a_flipped_byte_in_the_index_samples_table_is_found_and_repair_rebuilds_
         _same_row(rows_after[sid], row)
 
 
+def test_a_flipped_byte_in_the_index_attempts_is_named_and_readers_use_the_test_files(tmp_path):
+    path = _campaign(tmp_path)
+    _flip(path, "entry/attempts/sha256")
+    report = dataset.check(path)
+    assert any("dataset entry/attempts/sha256 fails its checksum" in p for p in report.problems), report.problems
+    assert dataset.load(path)["sample_id"].tolist() == ["S01", "S02", "S03"]
+    dataset.repair(path)
+    assert dataset.check(path).ok
+
+
 def test_an_index_that_disagrees_with_its_test_file_is_a_problem(tmp_path):
     path = _campaign(tmp_path)
     meta = dataset.load_metadata(path)
