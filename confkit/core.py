@@ -15,9 +15,14 @@ M = TypeVar("M", bound=BaseModel)
 
 
 class Strict(BaseModel):
-    """Base of every config section: unknown keys are errors, values are not coerced across types."""
+    """Base of every config section: unknown keys are errors, values are not coerced across types, and no
+    number is infinite or NaN (TOML can write both; no setting of ours means either).
 
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    A number's allowed range is given on its field (``dwell_s: float = Field(3.0, gt=0)``); a value outside
+    it is reported as ``key 'hold.dwell_s' = -5: must be > 0 s`` (:func:`load_dict`).
+    """
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
 
 class ConfigError(ValueError):
@@ -63,9 +68,27 @@ def apply_overrides(data: dict, overrides: Iterable[str | tuple[str, Any]]) -> d
     return out
 
 
+#: Units read off a key's name (the house style puts them there), longest suffix first, for range messages.
+_UNIT_SUFFIXES = (("_mm_s2", "mm/s^2"), ("_mm_s", "mm/s"), ("_steps_s", "steps/s"), ("_per_s", "1/s"),
+                  ("_mpa", "MPa"), ("_hz", "Hz"), ("_px", "px"), ("_mm", "mm"), ("_n", "N"), ("_s", "s"))
+_BOUNDS = {"greater_than": ("gt", ">"), "greater_than_equal": ("ge", ">="), "less_than": ("lt", "<"),
+           "less_than_equal": ("le", "<=")}
+
+
+def _unit(loc: tuple) -> str:
+    name = next((str(p) for p in reversed(loc) if isinstance(p, str)), "")
+    return next((f" {unit}" for suffix, unit in _UNIT_SUFFIXES if name.endswith(suffix)), "")
+
+
 def _describe(err: dict) -> str:
     loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
     kind = err["type"]
+    if kind in _BOUNDS:  # a number outside its field's range: the value, the bound and the unit
+        name, op = _BOUNDS[kind]
+        bound = err["ctx"][name]
+        return f"key {loc!r} = {err.get('input')!r}: must be {op} {bound:g}{_unit(err['loc'])}"
+    if kind == "finite_number":
+        return f"key {loc!r} = {err.get('input')!r}: must be a finite number"
     if kind == "extra_forbidden":
         return f"key {loc!r}: unknown key (check the spelling; allowed keys are in the README)"
     if kind == "missing":

@@ -87,23 +87,26 @@ class StyleConfig(Strict):
     tube: Colour | None = None
     jaws: Colour | None = None
     platform: Colour | None = None
-    shading: float | None = None
-    lighting: float | None = None
-    blur_px: float | None = None
-    noise: float | None = None
+    # ranges: fractions of a level are 0..1, sizes and spreads are >= 0 (RenderStyle's docstring says what
+    # each means); a value outside would render a photo no bench gives, silently
+    shading: float | None = Field(None, ge=0, le=1)
+    lighting: float | None = Field(None, ge=0, le=1)
+    blur_px: float | None = Field(None, ge=0, le=50)
+    noise: float | None = Field(None, ge=0, le=255)
     texture: str | None = None
     texture_minor: Colour | None = None
     texture_major: Colour | None = None
-    gloss: float | None = None
-    gloss_at: float | None = None
-    gloss_width: float | None = None
-    vignetting: float | None = None
-    gradient: float | None = None
-    gradient_deg: float | None = None
+    gloss: float | None = Field(None, ge=0, le=1)
+    gloss_at: float | None = Field(None, ge=-1, le=1)
+    gloss_width: float | None = Field(None, gt=0, le=1)
+    vignetting: float | None = Field(None, ge=0)
+    gradient: float | None = Field(None, ge=-1, le=1)
+    gradient_deg: float | None = Field(None, ge=-360, le=360)
     sensor: Colour | None = None
     ruler: Colour | None = None
-    clutter: int | None = None
-    clutter_seed: int | None = None
+    #: 0 to 3 things on the bench (a cable, a spare tube, a screwdriver)
+    clutter: int | None = Field(None, ge=0, le=3)
+    clutter_seed: int | None = Field(None, ge=0)
 
     def overrides(self) -> dict:
         """The fields of :class:`rig.sim.styles.RenderStyle` this table sets."""
@@ -150,34 +153,30 @@ class SimCameraConfig(Strict):
     ``vision.measure_photo(photo.image, mm_per_px=photo.mm_per_px)`` needs no calibration.
     """
 
-    width_px: int = 1500
-    height_px: int = 1000
+    #: frame size, px; 10000 a side is already a 300 MB render per photo
+    width_px: int = Field(1500, gt=0, le=10000)
+    height_px: int = Field(1000, gt=0, le=10000)
     #: focal length in px (default: twice the width, a moderate telephoto)
-    focal_px: float | None = None
+    focal_px: float | None = Field(None, gt=0)
     #: OpenCV distortion (k1, k2, p1, p2, k3); nonzero needs a calibration to measure lengths right
     dist: list[float] = [0.0, 0.0, 0.0, 0.0, 0.0]
     #: the largest tube diameter the rig takes, mm: the view leaves room for it
-    max_diameter_mm: float = 14.0
+    max_diameter_mm: float = Field(14.0, gt=0)
     #: free length to frame, mm (default: the rig's default specimen)
-    free_length_mm: float | None = None
+    free_length_mm: float | None = Field(None, gt=0)
     #: length of tube in the jaws to frame, mm (default: the rig's vise.clamp_length_mm)
-    clamp_length_mm: float | None = None
+    clamp_length_mm: float | None = Field(None, gt=0)
     #: jaw size either side of the tube axis, mm (default: the rig's sim.jaw_height_mm)
-    jaw_height_mm: float | None = None
-    seed: int = 0
+    jaw_height_mm: float | None = Field(None, gt=0)
+    #: numpy's generators take seeds >= 0
+    seed: int = Field(0, ge=0)
     # a factory, so that importing this module does not load the style table (and cv2) for the default
     style: StyleConfig = Field(default_factory=StyleConfig)
 
     @model_validator(mode="after")
     def _check(self):
-        if self.width_px <= 0 or self.height_px <= 0:
-            raise ValueError("width_px and height_px must be > 0")
         if len(self.dist) != 5:
             raise ValueError("dist must be five numbers [k1, k2, p1, p2, k3]")
-        for name in ("max_diameter_mm", "free_length_mm", "clamp_length_mm", "jaw_height_mm"):
-            value = getattr(self, name)
-            if value is not None and value <= 0:
-                raise ValueError(f"{name} must be > 0 (mm)")
         return self
 
 
@@ -186,19 +185,19 @@ class CameraConfig(Strict):
 
     kind: Literal["sim", "file", "opencv"]
     #: OpenCV device index (kind = "opencv")
-    device: int = 0
+    device: int = Field(0, ge=0)
     #: image file to return (kind = "file"), for bench use without a camera attached; relative to the config
     path: str | None = None
     #: nominal scale to attach to photos of a real camera (mm/px); a calibration file is better
-    mm_per_px: float | None = None
+    mm_per_px: float | None = Field(None, gt=0)
     #: calibration file (from `bendlab camera calibrate`) that applies to this camera; relative to the config
     calibration: str | None = None
     #: photo of the empty rig (the same view without a tube) for the measurement, on cluttered benches;
     #: relative to the config file
     background: str | None = None
     #: frame size to ask an OpenCV device for (px); None keeps the device's default
-    width_px: int | None = None
-    height_px: int | None = None
+    width_px: int | None = Field(None, gt=0, le=20000)
+    height_px: int | None = Field(None, gt=0, le=20000)
     sim: SimCameraConfig = Field(default_factory=SimCameraConfig)
 
 

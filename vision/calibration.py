@@ -18,6 +18,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from pydantic import Field, model_validator
 
 from confkit import Strict
 from vision.errors import BoardNotFoundError, CalibrationError, CalibrationQualityError, VisionError
@@ -33,13 +34,22 @@ SCHEMA = "bendlab.calibration/1"
 class BoardSpec(Strict):
     """A ChArUco board (``configs/board.toml``).  Sizes in mm, as printed (measure the print!)."""
 
-    squares_x: int = 11
-    squares_y: int = 8
-    square_mm: float = 10.0
-    marker_mm: float = 7.0
+    #: squares per side: a ChArUco board needs 2 or more to have an inner corner; 100 is beyond any print
+    squares_x: int = Field(11, ge=2, le=100)
+    squares_y: int = Field(8, ge=2, le=100)
+    square_mm: float = Field(10.0, gt=0)
+    #: the marker sits inside its square: 0 < marker_mm < square_mm
+    marker_mm: float = Field(7.0, gt=0)
     dictionary: str = "DICT_5X5_100"
     #: boards made before OpenCV 4.6 (or by calib.io) with an even row count use the legacy layout
     legacy_pattern: bool = False
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.marker_mm >= self.square_mm:
+            raise ValueError(f"marker_mm = {self.marker_mm:g} mm must be smaller than square_mm = "
+                             f"{self.square_mm:g} mm")
+        return self
 
 
 def load_board(path: str | Path | None = None) -> BoardSpec:

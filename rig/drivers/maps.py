@@ -17,10 +17,14 @@ from __future__ import annotations
 
 from typing import Annotated, Literal, Union
 
+import pydantic
 from pydantic import Discriminator, Tag, model_validator
 
 from confkit import Strict
-from rig.drivers.registers import Register
+from rig.drivers.registers import Register, check_value
+
+#: a bit of a register (32-bit values are the widest the codec reads)
+Bit = Annotated[int, pydantic.Field(ge=0, le=31)]
 
 
 class Write(Strict):
@@ -33,19 +37,30 @@ class Write(Strict):
 class StatusBits(Strict):
     """Bit numbers (0 = least significant) of the vise status register."""
 
-    ready: int
-    busy: int
-    in_position: int
-    alarm: int
+    ready: Bit
+    busy: Bit
+    in_position: Bit
+    alarm: Bit
+
+    @model_validator(mode="after")
+    def _check(self):
+        bits = [self.ready, self.busy, self.in_position, self.alarm]
+        if len(set(bits)) != len(bits):
+            raise ValueError(f"ready, busy, in_position and alarm must be different bits, got {bits}")
+        return self
 
 
-def _check_sequences(commands: dict[str, list[Write]], registers) -> None:
+def _check_sequences(commands: dict[str, list[Write]], registers, spec_for=None) -> None:
+    """Each command writes known registers, with values their type can carry (``spec_for(name)``: the
+    register, default ``registers[name]``)."""
+    spec_for = spec_for or registers.__getitem__
     for name, seq in commands.items():
         if not seq:
             raise ValueError(f"command {name!r} has no writes")
         for w in seq:
             if w.reg not in registers:
                 raise ValueError(f"command {name!r} writes unknown register {w.reg!r}")
+            check_value(w.value, spec_for(w.reg), f"command {name!r} writes {w.reg!r}")
 
 
 class ViseProfile(Strict):
@@ -79,7 +94,7 @@ class ViseProfile(Strict):
     #: the drive's position after homing, steps (checked against vise.travel_mm before homing)
     home_position_steps: int = 0
     #: speed of the drive's own homing, steps/s (home_by = "command": checked against vise.speed_mm_s)
-    home_speed_steps_s: int | None = None
+    home_speed_steps_s: int | None = pydantic.Field(None, gt=0)
     #: the position the zero (preset) command gives the present position, steps (read back after zero())
     preset_position_steps: int = 0
 
@@ -97,9 +112,11 @@ class ViseProfile(Strict):
             raise ValueError("home_by = 'command' needs home_speed_steps_s (the drive's own homing speed, "
                              "steps/s) so it can be checked against vise.speed_mm_s; or use home_by = 'move'")
         _check_sequences(self.commands, self.registers)
-        for reg in self.move_fixed:
+        for reg, value in self.move_fixed.items():
             if reg not in self.registers:
                 raise ValueError(f"move_fixed names unknown register {reg!r}")
+            check_value(value, self.registers[reg], f"move_fixed writes {reg!r}")
+        check_value(self.trigger_value, self.registers["trigger"], "trigger_value")
         return self
 
 
@@ -107,8 +124,9 @@ class Field(Strict):
     """A value packed in part of a register: ``(raw & mask) >> shift``."""
 
     reg: str
-    mask: int = 0xFFFFFFFF
-    shift: int = 0
+    #: a non-empty mask of a 32-bit value (the widest register the codec reads)
+    mask: int = pydantic.Field(0xFFFFFFFF, ge=1, le=0xFFFFFFFF)
+    shift: Bit = 0
 
     def extract(self, raw: int) -> int:
         return (int(raw) & self.mask) >> self.shift
@@ -135,7 +153,7 @@ class SignBit(Strict):
     """The weight register holds a magnitude; this bit of ``reg`` set means negative."""
 
     reg: str
-    bit: int
+    bit: Bit
 
 
 _MODICON = {"holding": 40001, "input": 30001}
@@ -163,10 +181,11 @@ class ForceProfile(Strict):
     numbering: Literal["wire", "modicon"] = "wire"
     registers: dict[str, Register] = {}
     net: Register
-    #: value per count (in the device's unit) before the decimals
-    scale: float = 1.0
-    #: decimals of the counts: fixed (the instrument's setting) or read from a register
-    decimals: int | DecimalsField = 0
+    #: value per count (in the device's unit) before the decimals; > 0 (polarity is where the sign goes)
+    scale: float = pydantic.Field(1.0, gt=0)
+    #: decimals of the counts: fixed (the instrument's setting, 0 to 8 as transmitters offer) or read from
+    #: a register
+    decimals: Annotated[int, pydantic.Field(ge=0, le=8)] | DecimalsField = 0
     sign: SignBit | None = None
     #: where the unit code is (``unit_codes`` maps it), or None with ``unit_fixed``
     unit: Field | None = None
@@ -174,8 +193,8 @@ class ForceProfile(Strict):
     #: the unit the instrument is set to, when it cannot be read over the wire (then it is not checked)
     unit_fixed: str | None = None
     commands: dict[str, list[Write]] = {}
-    #: readings averaged for a software tare (no ``tare`` command)
-    software_tare_samples: int = 8
+    #: readings averaged for a software tare (no ``tare`` command); at 1000 the tare alone takes minutes
+    software_tare_samples: int = pydantic.Field(8, ge=1, le=1000)
     #: +1: compression reads positive; -1: the transmitter reports compression as negative
     polarity: Literal[1, -1] = 1
 
@@ -193,11 +212,9 @@ class ForceProfile(Strict):
         unknown = set(self.commands) - {"tare", "zero"}
         if unknown:
             raise ValueError(f"force profile commands may be 'tare' and 'zero', not {sorted(unknown)}")
-        if self.software_tare_samples < 1:
-            raise ValueError("software_tare_samples must be >= 1")
-        _check_sequences(self.commands, names)
         for name in names:
             self.wire(name)  # numbering errors now, not at the first read
+        _check_sequences(self.commands, names, self.spec)
         return self
 
     def spec(self, name: str) -> Register:
@@ -238,17 +255,15 @@ class GaugeProfile(Strict):
     #: reply -> meaning, for the gauge's error codes
     error_replies: dict[str, str] = {}
     #: how long a command that is not a query may take to answer, wall s (its reply is consumed)
-    command_reply_s: float = 0.1
+    command_reply_s: float = pydantic.Field(0.1, gt=0, le=10)
     #: readings averaged for a software tare
-    software_tare_samples: int = 8
+    software_tare_samples: int = pydantic.Field(8, ge=1, le=1000)
     polarity: Literal[1, -1] = 1
 
     @model_validator(mode="after")
     def _check(self):
         if not self.read:
             raise ValueError("read must be the gauge's reading query (for example '?C')")
-        if self.command_reply_s <= 0 or self.software_tare_samples < 1:
-            raise ValueError("command_reply_s must be > 0 and software_tare_samples >= 1")
         return self
 
 

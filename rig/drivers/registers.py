@@ -20,6 +20,8 @@ from __future__ import annotations
 import struct
 from typing import Literal
 
+from pydantic import Field, model_validator
+
 from confkit import Strict
 
 RegisterType = Literal["uint16", "int16", "uint32", "int32", "float32"]
@@ -32,8 +34,9 @@ _FORMATS = {"uint16": ">H", "int16": ">h", "uint32": ">I", "int32": ">i", "float
 class Register(Strict):
     """One register (or a pair for 32-bit values) in a device's holding-register space."""
 
-    #: first register address (0-based, as on the wire)
-    address: int
+    #: first register address (0-based, as on the wire; or a Modicon number, see ForceProfile.numbering):
+    #: Modbus addresses are 16-bit
+    address: int = Field(ge=0, le=65535)
     type: RegisterType = "uint16"
     #: for 32-bit types: "big" = high word first (Oriental Motor, most transmitters), "little" = low first
     word_order: Literal["big", "little"] = "big"
@@ -45,6 +48,20 @@ class Register(Strict):
     @property
     def count(self) -> int:
         return 1 if self.type.endswith("16") else 2
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.address + self.count - 1 > 0xFFFF:
+            raise ValueError(f"a {self.type} at address {self.address} runs past the last register, 65535")
+        return self
+
+
+def check_value(value: int, spec: Register, what: str) -> None:
+    """Refuse a command value that the register ``spec`` cannot carry (a uint16 takes 0..65535, ...)."""
+    try:
+        encode(value, spec)
+    except (struct.error, OverflowError):
+        raise ValueError(f"{what}: {value} does not fit the {spec.type} register at {spec.address}") from None
 
 
 def encode(value, spec: Register) -> list[int]:
