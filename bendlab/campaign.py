@@ -119,15 +119,23 @@ def reached_tube(entry: TestEntry) -> bool:
 
 def sample_state(entries: Iterable[TestEntry], skipped: Iterable[str]) -> dict[str, dict]:
     """Per sample: ``ok`` (has an ok test), ``failures`` (failed/aborted tests that reached the tube, not
-    interrupted), ``skipped``."""
+    interrupted), ``skipped``.
+
+    A skip is decided after a stored test; one decided after stored tests none of which reached the tube
+    does not count (older campaigns skipped samples whose every "failure" was an unanswered prompt, see
+    :func:`reached_tube`).
+    """
     state: dict[str, dict] = {}
-    skipped = set(skipped)
+    tested: set[str] = set()
     for e in entries:
         s = state.setdefault(e.sample_id, {"ok": False, "failures": 0, "skipped": False})
         s["ok"] |= e.status == "ok"
         s["failures"] += e.status != "ok" and not e.interrupted and reached_tube(e)
-    for sid in skipped:
-        state.setdefault(sid, {"ok": False, "failures": 0, "skipped": False})["skipped"] = True
+        if reached_tube(e):
+            tested.add(e.sample_id)
+    for sid in set(skipped):
+        untested = sid in state and sid not in tested
+        state.setdefault(sid, {"ok": False, "failures": 0, "skipped": False})["skipped"] = not untested
     return state
 
 
@@ -155,7 +163,7 @@ def pending_samples(plan: list[PlannedSample], entries: Iterable[TestEntry], *, 
     leave the sample to do:
 
     >>> never = [dataclasses.replace(test("S01", "failed", k), free_length_mm=math.nan) for k in (1, 2, 3)]
-    >>> [s.sample_id for s in pending_samples(plan, never)]
+    >>> [s.sample_id for s in pending_samples(plan, never, skipped=["S01"])]
     ['S01', 'S02', 'S03']
     """
     state = sample_state(entries, skipped)
@@ -500,6 +508,9 @@ def run_campaign(plan: list[PlannedSample], *, rig_config, out: str | Path, on_f
     confkit.ConfigError
         The camera's calibration or background file is missing or unreadable (before anything is created
         or moved).
+    dataset.CampaignError
+        A planned tube the rig cannot hold (no longer than the vise grips), or a plan that contradicts the
+        stored campaign (before anything is created or moved).
     """
     import mechanics
     from rig.procedure import run_bend_test
@@ -507,6 +518,12 @@ def run_campaign(plan: list[PlannedSample], *, rig_config, out: str | Path, on_f
 
     if on_failure == "ask" and ask is None:
         raise ValueError("on_failure='ask' needs an ask callback (or choose retry or skip)")
+    clamp_mm = rig_config.vise.clamp_length_mm
+    short = [s.sample_id for s in plan if s.length_mm <= clamp_mm]
+    if short:  # no free length: nothing to bend, and the procedure's geometry would divide by zero
+        raise dataset.CampaignError(
+            f"{', '.join(short[:5])}{' and more' if len(short) > 5 else ''}: a tube must be longer than the "
+            f"{clamp_mm:g} mm the vise grips (vise.clamp_length_mm in {rig_config.source}); fix the plan")
     measurer = PhotoMeasurer.from_config(rig_config.camera, source=rig_config.source)
     stop = stop or threading.Event()
     t0 = time.monotonic()

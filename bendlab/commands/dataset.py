@@ -198,8 +198,8 @@ def run_cmd(
     def prompt(text, **kwargs):
         # typer turns end of input (stdin at EOF, not a terminal) and Ctrl-C at the prompt into Abort; an
         # unanswered prompt must stop the campaign as the operator's, not be stored as a failed test
-        try:
-            return typer.prompt(text, **kwargs)
+        try:  # on stderr, with the progress bar: stdout is the summary (JSON with --json)
+            return typer.prompt(text, err=True, **kwargs)
         except (typer.Abort, EOFError, KeyboardInterrupt):
             raise OperatorAbort("the operator prompt got no answer (stdin is not a terminal / end of input): "
                                 "run the campaign at a terminal, or give it one line on stdin per prompt") from None
