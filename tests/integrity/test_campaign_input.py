@@ -357,3 +357,24 @@ def test_every_shipped_config_and_the_defaults_validate():
                   SimConfig, RecordConfig, SimCameraConfig, StyleConfig, BoardSpec):
         model.model_validate(model().model_dump())  # the defaults are inside their own ranges
     CameraConfig.model_validate(CameraConfig(kind="sim").model_dump())
+
+
+def test_no_answer_at_the_after_failure_prompt_keeps_the_test_and_aborts(tmp_path):
+    """`--on-failure ask`: the failed test is stored, then its question gets no answer."""
+    from bendlab.campaign import OperatorAbort, run_campaign
+    from rig.config import load_rig_config
+
+    config = load_rig_config(CONFIGS / "rig-sim.toml", ["sim.time_scale=20", "hold.dwell_s=0.5"])
+    config = config.model_copy(update={"camera": None})  # no photo: the test fails, and the operator is asked
+    plan = dataset.read_plan_csv(_plan(tmp_path))
+    out = tmp_path / "c.h5"
+
+    def ask(sample, entry):
+        raise OperatorAbort(NO_ANSWER)
+
+    summary = run_campaign(plan, rig_config=config, out=out, on_failure="ask", ask=ask)
+    assert summary.stopped and summary.aborted_by_operator and summary.n_tests_run == 1
+    assert summary.stop_reason.startswith(f"aborted by the operator after S01.1: {NO_ANSWER}. The test is stored")
+    (entry,) = _entries(out)
+    assert entry.test_id == "S01.1" and entry.status == "failed" and "no photo" in entry.reason
+    assert summary.n_pending == 2  # one failure of three: S01 is still to do
