@@ -69,15 +69,16 @@ def apply_overrides(data: dict, overrides: Iterable[str | tuple[str, Any]]) -> d
 
 
 #: Units read off a key's name (the house style puts them there), longest suffix first, for range messages.
-_UNIT_SUFFIXES = (("_mm_s2", "mm/s^2"), ("_mm_s", "mm/s"), ("_steps_s", "steps/s"), ("_per_s", "1/s"),
-                  ("_mpa", "MPa"), ("_hz", "Hz"), ("_px", "px"), ("_mm", "mm"), ("_n", "N"), ("_s", "s"))
+_UNIT_SUFFIXES = (("_mm_s2", "mm/s^2"), ("_mm_s", "mm/s"), ("_steps_s", "steps/s"), ("_mm_per_px", "mm/px"),
+                  ("_per_s", "1/s"), ("_mpa", "MPa"), ("_hz", "Hz"), ("_px", "px"), ("_mm", "mm"), ("_n", "N"),
+                  ("_s", "s"))
 _BOUNDS = {"greater_than": ("gt", ">"), "greater_than_equal": ("ge", ">="), "less_than": ("lt", "<"),
            "less_than_equal": ("le", "<=")}
 
 
 def _unit(loc: tuple) -> str:
     name = next((str(p) for p in reversed(loc) if isinstance(p, str)), "")
-    return next((f" {unit}" for suffix, unit in _UNIT_SUFFIXES if name.endswith(suffix)), "")
+    return next((f" {unit}" for suffix, unit in _UNIT_SUFFIXES if f"_{name}".endswith(suffix)), "")
 
 
 def _describe(err: dict) -> str:

@@ -306,7 +306,7 @@ def test_plan_csv_with_an_unusable_material_is_refused_per_line(tmp_path):
     ("sim.specimen_mm=[10, 6, 100]", "specimen_mm = [10, 6, 100]: need D, t, length > 0 with a bore"),
     ("camera.sim.width_px=100000", "key 'camera.sim.width_px' = 100000: must be <= 10000 px"),
     ("camera.sim.style.noise=-3", "key 'camera.sim.style.noise' = -3: must be >= 0"),
-    ("camera.mm_per_px=0", "key 'camera.mm_per_px' = 0: must be > 0 px"),
+    ("camera.mm_per_px=0", "key 'camera.mm_per_px' = 0: must be > 0 mm/px"),
 ])
 def test_config_numbers_out_of_range_are_refused_naming_key_and_range(override, says):
     from confkit import ConfigError
