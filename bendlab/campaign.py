@@ -403,7 +403,10 @@ class PhotoMeasurer:
         if camera is None:
             return cls()
         loaded = {}
-        for key, load in (("calibration", load_calibration), ("background", vision.read_image)):
+        def background(path):
+            return vision.read_image(path, max_megapixels=camera.max_megapixels)
+
+        for key, load in (("calibration", load_calibration), ("background", background)):
             path = getattr(camera, key)
             if path is None:
                 continue

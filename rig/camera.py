@@ -7,7 +7,6 @@ Sources (OpenCV ``VideoCapture`` devices, image files, the simulated camera in `
 from __future__ import annotations
 
 import datetime as _dt
-import os
 from dataclasses import dataclass, field
 from typing import Annotated, Literal, Protocol, runtime_checkable
 
@@ -195,6 +194,10 @@ class CameraConfig(Strict):
     #: photo of the empty rig (the same view without a tube) for the measurement, on cluttered benches;
     #: relative to the config file
     background: str | None = None
+    #: image files (kind = "file", the background) declaring more pixels than this (millions) are refused
+    #: before decoding: a small file can declare a huge image.  Same default as
+    #: vision.image.DEFAULT_MAX_MEGAPIXELS (not imported: loading a rig config stays free of OpenCV)
+    max_megapixels: float = Field(50.0, gt=0, le=1000)
     #: frame size to ask an OpenCV device for (px); None keeps the device's default
     width_px: int | None = Field(None, gt=0, le=20000)
     height_px: int | None = Field(None, gt=0, le=20000)
@@ -228,24 +231,26 @@ class _Closing:
 class FileCamera(_Closing):
     """Returns the same image file on every capture (bench use, replaying a photo)."""
 
-    def __init__(self, path: str, *, mm_per_px: float | None = None, calibration: str | None = None):
+    def __init__(self, path: str, *, mm_per_px: float | None = None, calibration: str | None = None,
+                 max_megapixels: float = 50.0):
         self.path = str(path)
         self.mm_per_px = mm_per_px
         self.calibration = calibration
+        self.max_megapixels = max_megapixels
         self._read()  # fail at open, not in the middle of a test
 
     def _read(self) -> np.ndarray:
-        import cv2  # imported here so that loading a rig config stays light
+        # imported here so that loading a rig config stays light
+        from vision import VisionError, read_image
+        from vision.errors import ImageTooLargeError
 
-        data = np.fromfile(self.path, dtype=np.uint8) if os.path.isfile(self.path) else None
-        img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data is not None and data.size else None
-        if img is None:
-            raise CameraConfigError(f"camera.path = {self.path!r}: not a readable image file; check the path")
-        if img.ndim == 3 and img.shape[2] == 3:
-            img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-        elif img.ndim == 3 and img.shape[2] == 4:
-            img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGBA)
-        return img
+        try:
+            return read_image(self.path, max_megapixels=self.max_megapixels)
+        except ImageTooLargeError as exc:
+            raise CameraConfigError(f"camera.path = {self.path!r}: {exc} (in a rig config: "
+                                    "camera.max_megapixels)") from None
+        except VisionError as exc:
+            raise CameraConfigError(f"camera.path = {self.path!r}: {exc}") from None
 
     def capture(self) -> Photo:
         return Photo(self._read(), _now(), f"file:{self.path}", self.mm_per_px, None, self.calibration)
@@ -309,6 +314,7 @@ def open_camera(config: CameraConfig, *, world=None) -> Camera:
     if config.kind == "file":
         if not config.path:
             raise CameraConfigError("camera.kind = 'file' needs camera.path = 'photo.png'")
-        return FileCamera(config.path, mm_per_px=config.mm_per_px, calibration=config.calibration)
+        return FileCamera(config.path, mm_per_px=config.mm_per_px, calibration=config.calibration,
+                          max_megapixels=config.max_megapixels)
     return OpenCVCamera(config.device, width_px=config.width_px, height_px=config.height_px,
                         mm_per_px=config.mm_per_px, calibration=config.calibration)

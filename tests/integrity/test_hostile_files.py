@@ -60,6 +60,19 @@ def test_the_limit_is_an_option(huge_png, no_decoding):
     assert r.exit_code == 2 and "20000 x 20000 px" in " ".join(r.output.split())
 
 
+def test_a_file_camera_and_a_background_keep_the_limit_of_the_rig_config(huge_png, no_decoding, tmp_path):
+    from confkit import ConfigError
+    from bendlab.campaign import PhotoMeasurer
+    from rig.camera import CameraConfig, CameraConfigError, open_camera
+    from vision.image import DEFAULT_MAX_MEGAPIXELS
+
+    assert CameraConfig(kind="file").max_megapixels == DEFAULT_MAX_MEGAPIXELS  # one default, stated twice
+    with pytest.raises(CameraConfigError, match=r"20000 x 20000 px.*camera.max_megapixels"):
+        open_camera(CameraConfig(kind="file", path=str(huge_png)))
+    with pytest.raises(ConfigError, match=r"camera.background.*limit of 10 megapixels"):
+        PhotoMeasurer.from_config(CameraConfig(kind="file", background=str(huge_png), max_megapixels=10))
+
+
 def test_read_image_limit_for_formats_other_than_png(tmp_path):
     photo = tmp_path / "photo.tif"
     write_image(photo, np.zeros((1000, 1200), np.uint16))

@@ -167,8 +167,11 @@ def test_file_camera(tmp_path):
     cam = open_camera(CameraConfig(kind="file", path=str(path), mm_per_px=0.1))
     photo = cam.capture()
     assert np.array_equal(photo.image, img) and photo.mm_per_px == 0.1
-    with pytest.raises(CameraError, match="not a readable image"):
+    with pytest.raises(CameraError, match="camera.path.*no such image file"):
         FileCamera(str(tmp_path / "missing.png"))
+    (tmp_path / "text.png").write_text("not a photo")
+    with pytest.raises(CameraError, match="camera.path.*not a readable image"):
+        FileCamera(str(tmp_path / "text.png"))
 
 
 def test_open_camera_refusals():
