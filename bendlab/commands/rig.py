@@ -46,8 +46,16 @@ class _ConsoleOperator:
 
         typer.echo("ceiling: clamp a stiff bar (or a short solid rod) in the vise over the platform; the vise will "
                    "approach until the force ceiling stops it.", err=True)
-        answer = typer.prompt("Enter to start the approach, 'skip' to skip", default="", show_default=False,
-                              err=True)
+        try:
+            answer = typer.prompt("Enter to start the approach, 'skip' to skip", default="", show_default=False,
+                                  err=True)
+        except (typer.Abort, EOFError, KeyboardInterrupt):
+            # end of input (no terminal): never approach a specimen nobody confirmed is clamped.  input()
+            # has left the prompt's trailing space on stdout with no newline: end that line first
+            typer.echo("")
+            typer.echo("ceiling: the prompt got no answer (stdin is not a terminal / end of input), so the "
+                       "step is skipped; run `bendlab rig check` at a terminal to check the ceiling", err=True)
+            return None
         return None if answer.strip().lower() == "skip" else mechanics.Tube.uniform(*STIFF_SPECIMEN_MM)
 
 

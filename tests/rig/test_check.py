@@ -85,7 +85,8 @@ def test_unreachable_device_exits_3_with_the_link_step(tmp_path):
     assert res.exit_code == 2 and "unknown key" in res.stderr
 
 
-def test_a_real_rig_asks_the_technician_on_stderr(tmp_path):
+@pytest.mark.parametrize("answer", ["skip\n", ""], ids=["skip", "end-of-input"])
+def test_a_real_rig_asks_the_technician_on_stderr(tmp_path, answer):
     """No [sim] section: the simulator is someone else's (started here), the checklist asks on stderr and
     never presses for the technician; a skipped ceiling step and a missing press are failures."""
     from rig.sim.clock import ScaledClock
@@ -103,11 +104,14 @@ def test_a_real_rig_asks_the_technician_on_stderr(tmp_path):
         (tmp_path / "profiles").symlink_to(CONFIGS / "profiles")
         (tmp_path / "bench.toml").write_text(text)
         res = runner.invoke(app, ["rig", "check", "--rig", str(tmp_path / "bench.toml"), "--press-timeout", "0.3"],
-                            input="skip\n")
+                            input=answer)
     assert res.exit_code == 1, res.output
     verdicts = [line for line in res.stdout.splitlines() if line[:4] in ("PASS", "FAIL")]
-    assert len(verdicts) == len(STEPS)
+    assert len(verdicts) == len(STEPS), res.output + repr(res.exception)
     fails = {title for line, title in zip(verdicts, STEPS.values()) if line.startswith("FAIL")}
     assert fails == {"force polarity", "force ceiling stop"}, res.stdout
     assert "press the platform lightly" in res.stderr and "clamp a stiff bar" in res.stderr
     assert "no press seen" in res.stdout and "skipped" in res.stdout
+    assert "Aborted" not in res.output
+    if not answer:
+        assert "the prompt got no answer" in res.stderr
