@@ -44,6 +44,8 @@ PLAN_COLUMNS = ("sample_id", "material", "diameter_mm", "thickness_mm", "length_
 MAX_GRID = 50
 #: Most tubes in one plan (grid and random together): each is printed and bend-tested by hand.
 MAX_TUBES = 2500
+#: A plan CSV with more problems than this is reported up to here (it is probably not a plan at all).
+MAX_REPORTED_ERRORS = 50
 #: Largest outer diameter and longest tube a plan may ask for, mm.  Generous bounds for a desk-top bend rig
 #: (its vise and camera frame take tubes of about 6-14 mm by 100 mm): they catch typos and keep the
 #: feasible region's lattice small, they are not the rig's limits (``campaign run`` checks the rig's own).
@@ -309,7 +311,14 @@ def read_plan_csv(path: str | Path, *, min_bore_mm: float = 0.0) -> list[Planned
                                                  + ", ".join(PLAN_COLUMNS[:-1]) + ")") for c in missing])
     plan: list[PlannedSample] = []
     seen: dict[str, int] = {}
-    for line, row in rows:
+    for n_rows, (line, row) in enumerate(rows, start=1):
+        # bounded like a generated plan; reading on through a runaway file would only pile up errors
+        if n_rows > MAX_TUBES:
+            errors.append(RowError(line, "", f"more than {MAX_TUBES} samples: split the plan into campaigns"))
+            break
+        if len(errors) >= MAX_REPORTED_ERRORS:
+            errors.append(RowError(line, "", f"stopped reading after {MAX_REPORTED_ERRORS} problems"))
+            break
         if row is None:
             errors.append(RowError(line, "", "more cells than header columns"))
             continue

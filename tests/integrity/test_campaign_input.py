@@ -277,6 +277,22 @@ def test_plan_csv_with_an_unusable_material_is_refused_per_line(tmp_path):
         dataset.read_plan_csv(plan)
 
 
+
+def test_plan_csv_reading_is_bounded(tmp_path):
+    from dataset.plan import MAX_REPORTED_ERRORS, MAX_TUBES
+
+    head = "sample_id,material,diameter_mm,thickness_mm,length_mm\n"
+    big = tmp_path / "big.csv"
+    big.write_text(head + "".join(f"S{i},tpu-a,10,2,100\n" for i in range(MAX_TUBES + 5)))
+    with pytest.raises(dataset.CsvError, match=f"more than {MAX_TUBES} samples") as info:
+        dataset.read_plan_csv(big)
+    assert len(info.value.errors) == 1
+    junk = tmp_path / "junk.csv"
+    junk.write_text(head + "x,,a,b,c\n" * 10_000)
+    with pytest.raises(dataset.CsvError, match=f"stopped reading after {MAX_REPORTED_ERRORS} problems") as info:
+        dataset.read_plan_csv(junk)
+    assert len(info.value.errors) <= MAX_REPORTED_ERRORS + 5
+
 # -- config numbers ---------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("override, says", [
