@@ -447,7 +447,10 @@ def open_campaign(out: str | Path, plan: list[PlannedSample], *, simulated: bool
     if len(materials) != 1:
         raise dataset.CampaignError(f"a campaign is one material; the plan has {', '.join(materials)}")
     ids = [s.sample_id for s in plan]
-    if not (dataset.tests_dir(out) / "campaign.json").exists():
+    folder = dataset.tests_dir(out)
+    # a campaign whose campaign.json is lost is still one: the writer restores it from the index's copy
+    if not (folder / "campaign.json").exists() and not (folder.is_dir() and out.is_file()
+                                                         and dataset.store.index_metadata(out) is not None):
         return CampaignWriter.create(out, material=materials[0], operator=operator, printer=printer,
                                      simulated=simulated, plan=ids, extra={"skipped": {}})
     writer = CampaignWriter.open(out)

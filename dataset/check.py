@@ -66,10 +66,12 @@ class CheckReport:
 
 @dataclass(frozen=True)
 class RepairReport:
-    """What :func:`repair` did: the files it moved to quarantine as (file name, reason, new path)."""
+    """What :func:`repair` did: the files it moved to quarantine as (file name, reason, new path), and why
+    ``campaign.json`` was restored from the index's copy (``""``: it was not)."""
 
     path: str
     quarantined: tuple[tuple[str, str, str], ...] = ()
+    restored_meta: str = ""
 
 
 def _units_missing(f: h5py.Group) -> list[str]:
@@ -391,4 +393,4 @@ def repair(path: str | Path) -> RepairReport:
             w._quarantine(name, why)
         moved = list(w.quarantined)
         w._write_index()
-    return RepairReport(str(path), tuple((n, why, str(p)) for n, why, p in moved))
+    return RepairReport(str(path), tuple((n, why, str(p)) for n, why, p in moved), restored_meta=w.restored_meta)

@@ -104,8 +104,11 @@ def read_meta_report(path: str | Path) -> tuple[dict, str]:
     folder = tests_dir(path)
     meta_path = folder / META_NAME
     if not meta_path.is_file():
-        raise CampaignError(f"{path}: not a campaign (no {meta_path}); create one with "
-                            "`bendlab campaign run` or `bendlab dataset import`")
+        copy = index_metadata(path, as_stored=True) if folder.is_dir() else None
+        if copy is None:
+            raise CampaignError(f"{path}: not a campaign (no {meta_path}); create one with "
+                                "`bendlab campaign run` or `bendlab dataset import`")
+        return copy, f"{meta_path} is missing"
     try:
         meta = json.loads(meta_path.read_text(encoding="utf-8"))
         if not isinstance(meta, dict):
@@ -399,13 +402,19 @@ class CampaignWriter:
             p.unlink()
         #: what was found damaged and moved to quarantine by this open: (file name, reason, new path)
         self.quarantined: list[tuple[str, str, Path]] = []
+        #: why this open restored campaign.json from the index's copy ("" when it did not)
+        self.restored_meta = meta_damage
         if meta_damage:
             # the index's copy is current (the index is rebuilt after every metadata change): restore it,
             # keeping the damaged file aside
-            moved = quarantine(self.folder, META_NAME, meta_damage)
-            self.quarantined.append((META_NAME, meta_damage, moved))
+            if (self.folder / META_NAME).exists():
+                moved = quarantine(self.folder, META_NAME, meta_damage)
+                self.quarantined.append((META_NAME, meta_damage, moved))
+                log.warning("%s; restored it from the copy in %s (the damaged one is %s)", meta_damage, self.path,
+                            moved)
+            else:
+                log.warning("%s; restored it from the copy in %s", meta_damage, self.path)
             write_text_atomic(self.folder / META_NAME, json.dumps(self.meta, indent=2, sort_keys=True))
-            log.warning("%s; restored it from the copy in %s (the damaged one is %s)", meta_damage, self.path, moved)
         listed = index_stamps(self.path) or {}
         report = scan_report(self.path)
         # a damaged file cannot stay among the tests: it would be read as missing, its sample retested under
@@ -450,8 +459,11 @@ class CampaignWriter:
         """Create a new, empty campaign at ``path`` (a ``.h5`` name); refuses to overwrite one."""
         path = Path(path)
         folder = tests_dir(path)
-        if path.exists() or (folder / META_NAME).exists():
+        if (folder / META_NAME).exists() or index_metadata(path) is not None:
             raise CampaignError(f"{path}: a campaign already exists here; resume it, or choose another --out")
+        if path.exists():
+            raise CampaignError(f"{path}: the file exists and is not a bendlab campaign; choose another --out "
+                                "(nothing was changed)")
         folder.mkdir(parents=True, exist_ok=True)
         meta = {"material": material, "printer": printer, "operator": operator,
                 "schema_version": SCHEMA_VERSION, "software_version": software_version or _software_version(),

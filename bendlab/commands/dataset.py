@@ -351,11 +351,14 @@ def check_cmd(path: Path = typer.Argument(..., help="Campaign file (.h5)."),
         out = report.to_json_dict()
         if repaired is not None:
             out["quarantined"] = [{"file": n, "reason": why, "moved_to": dest} for n, why, dest in repaired.quarantined]
+            out["restored_campaign_json"] = repaired.restored_meta
         print_json(out)
     else:
         for name, why, dest in (repaired.quarantined if repaired else ()):
-            typer.echo(f"repaired: moved {name} to {dest} ({why})" + (
-                "; restored campaign.json from the copy in the campaign file" if name == "campaign.json" else ""))
+            typer.echo(f"repaired: moved {name} to {dest} ({why})")
+        if repaired is not None and repaired.restored_meta:
+            typer.echo(f"repaired: restored campaign.json from the copy in the campaign file "
+                       f"({repaired.restored_meta})")
         for p in report.problems:
             typer.echo(f"problem: {p}")
         for w in report.warnings:

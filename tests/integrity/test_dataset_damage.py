@@ -294,6 +294,40 @@ def test_a_truncated_campaign_json_falls_back_to_the_index_copy_and_repair_resto
         _same_row(rows_after[sid], row)
 
 
+def test_a_missing_campaign_json_is_read_from_the_index_and_repair_restores_it(tmp_path, caplog):
+    path = _campaign(tmp_path)
+    meta_path = dataset.tests_dir(path) / "campaign.json"
+    good = json.loads(meta_path.read_text())
+    meta_path.unlink()
+    with caplog.at_level(logging.WARNING, logger="dataset"):
+        assert dataset.load_metadata(path)["plan"] == good["plan"]
+    assert any("campaign.json is missing" in r.getMessage() for r in caplog.records)
+    r = _run("dataset", "check", path, "--repair")
+    assert r.exit_code == 0, r.output
+    assert "restored campaign.json" in r.output and "is missing" in r.output
+    restored = json.loads(meta_path.read_text())
+    assert {k: restored[k] for k in good} == good
+    # a campaign run on it resumes rather than refusing "already exists" or starting anew
+    from bendlab.campaign import open_campaign
+    from dataset import PlannedSample
+
+    meta_path.unlink()
+    plan = [PlannedSample(sid, "tpu-a", 10.0, 2.0, 100.0) for sid in good["plan"]]
+    with open_campaign(path, plan, simulated=True) as w:
+        assert len(w.entries()) == 3
+    assert json.loads(meta_path.read_text())["plan"] == good["plan"]
+
+
+def test_a_foreign_file_at_the_campaign_path_is_not_taken_for_a_campaign(tmp_path):
+    path = tmp_path / "other.h5"
+    with h5py.File(path, "w") as f:
+        f["x"] = np.arange(3)
+    before = path.read_bytes()
+    with pytest.raises(dataset.CampaignError, match="exists and is not a bendlab campaign"):
+        dataset.CampaignWriter.create(path, material="tpu-a")
+    assert path.read_bytes() == before and not dataset.tests_dir(path).exists()
+
+
 def test_a_truncated_campaign_json_without_an_index_is_a_clear_error(tmp_path):
     path = _campaign(tmp_path)
     meta_path = dataset.tests_dir(path) / "campaign.json"
