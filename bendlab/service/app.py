@@ -127,15 +127,12 @@ def build_app(settings: ServiceSettings) -> FastAPI:
     """
     import dataset
     from dataset.schema import SAMPLE_COLUMNS, SIM_COLUMNS
-    from dataset.store import choose_sample_entries, read_meta, samples_frame, test_files
+    from dataset.store import choose_sample_entries, read_meta, read_meta_report, samples_frame, test_files
 
     token = _checked_token(settings)
     root = Path(settings.data_dir).resolve()
     if not root.is_dir():
         raise ValueError(f"data folder {settings.data_dir} does not exist")
-    # the dataset layer reports damaged files itself once it can (dataset.damaged_files); until then the
-    # service finds them by reading each test file
-    damaged_files = getattr(dataset, "damaged_files", None)
 
     app = FastAPI(title="bendlab data service", version=_version(),
                   description="Read-only access to bend-test campaigns: metadata, samples, traces, photos.")
@@ -221,14 +218,22 @@ def build_app(settings: ServiceSettings) -> FastAPI:
         return entries, problems
 
     def damage(path: Path, links: list[DamagedFile]) -> list[DamagedFile]:
+        """Damaged test files, and campaign.json when it is served from the index's copy."""
+        out = []
+        try:
+            why = read_meta_report(path)[1]
+            if why:
+                out.append(DamagedFile(file=dataset.store.META_NAME, reason=why.replace(str(root), "<data>")))
+        except _DAMAGE:
+            pass  # no metadata at all: the campaign is listed with its error instead
         # the dataset layer's report opens every test file, links out of the folder too: only without them
-        if damaged_files is not None and not links:
+        if not links:
             try:
-                return [DamagedFile(file=str(f), reason=str(r).replace(str(root), "<data>"))
-                        for f, r in damaged_files(path)]
+                return out + [DamagedFile(file=str(f), reason=str(r).replace(str(root), "<data>"))
+                              for f, r in dataset.damaged_files(path)]
             except _DAMAGE as exc:
                 log.warning("%s: cannot list its damaged files: %s", path, exc)
-        return scan(path)[1]
+        return out + scan(path)[1]
 
     def stored_meta(path: Path, name: str) -> dict:
         try:

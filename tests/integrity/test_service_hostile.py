@@ -164,12 +164,20 @@ def test_a_truncated_campaign_json_does_not_hide_the_other_campaigns(folders):
     by_name = {x["name"]: x for x in r.json()}
     assert set(by_name) == {"broken", "good"} and by_name["good"]["n_samples"] == 2
     broken = by_name["broken"]
-    # the dataset layer may rebuild the metadata from the index's copy; if it cannot, the campaign says why
-    assert broken["error"] is None or "campaign.json" in broken["error"]
+    # the metadata comes from the copy the index keeps, and the summary says campaign.json is damaged
+    assert broken["error"] is None and broken["material"] == "tpu-a"
+    assert "campaign.json" in [d["file"] for d in broken["damaged"]]
     r = c.get("/campaigns/broken")
-    assert r.status_code in (200, 409)
-    if r.status_code == 409:
-        assert "campaign.json" in r.json()["detail"]
+    assert r.status_code == 200 and r.json()["plan"] == ["B01"]
+    assert "campaign.json" in [d["file"] for d in r.json()["damaged"]]
+    # with the index damaged too, the campaign is still listed, with its error, and the others are served
+    _truncate(data / "broken.h5")
+    r = c.get("/campaigns")
+    assert r.status_code == 200
+    by_name = {x["name"]: x for x in r.json()}
+    assert by_name["good"]["n_samples"] == 2 and not by_name["good"]["damaged"]
+    assert "campaign.json" in by_name["broken"]["error"] and by_name["broken"]["n_samples"] is None
+    assert c.get("/campaigns/broken").status_code == 409
 
 
 @pytest.mark.parametrize("token", ["", " ", "\t\n "])
