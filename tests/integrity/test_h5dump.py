@@ -18,8 +18,14 @@ from dataset.schema import HDF5_LIBVER
 from tests.dataset.synth import make_entry
 
 H5DUMP = shutil.which("h5dump")
-needs_h5dump = pytest.mark.skipif(H5DUMP is None, reason="h5dump not installed (apt-get install hdf5-tools; "
-                                                         ".ci/run installs it)")
+
+
+@pytest.fixture(autouse=True)
+def _h5dump_installed():
+    # a failure, not a skip: a skipped check would pass CI on a machine that never ran it (the README's
+    # first command and .ci/run install it, as they do mbpoll)
+    assert H5DUMP, "h5dump is needed (apt-get install hdf5-tools; .ci/run installs it)"
+
 
 #: What h5dump prints when it cannot read something ("h5dump error: ...", "internal error", "*ERROR*");
 #: plain "error" would match our own names (hold_max_error_n).
@@ -31,7 +37,6 @@ def _dump(*args):
     return r.returncode, r.stdout + r.stderr
 
 
-@needs_h5dump
 def test_h5dump_reads_a_campaign_index_and_a_test_file_photo_included(tmp_path):
     path = tmp_path / "c.h5"
     with dataset.CampaignWriter.create(path, material="tpu-a", simulated=True, plan=["S01", "S02"]) as w:
@@ -49,7 +54,6 @@ def test_h5dump_reads_a_campaign_index_and_a_test_file_photo_included(tmp_path):
     assert rc == 0 and file_sha256(test_file) in out, out[-2000:]
 
 
-@needs_h5dump
 def test_the_pinned_format_is_what_makes_h5dump_read_the_photo(tmp_path):
     """The control: the same photo in the newest format, as written before the pin, does not dump with the
     installed tools (if a future Debian's h5dump reads it, the pin can be relaxed; this says so)."""
