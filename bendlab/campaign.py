@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Literal, Protocol
 
 import dataset
+import recordkit
 from dataset import CampaignWriter, PlannedSample, TestEntry
 
 log = logging.getLogger(__name__)
@@ -184,8 +185,9 @@ def _get(obj: Any, key: str, default=math.nan):
     return getattr(obj, key, default)
 
 
-def _plain(d: dict | None) -> dict | None:
-    """Numbers, strings, arrays and nested dicts only (what the dataset stores)."""
+def _storable(d: dict | None) -> dict | None:
+    """Numbers, strings, arrays and nested dicts only (what a test file's HDF5 attributes and datasets hold;
+    not JSON: arrays stay arrays)."""
     if d is None:
         return None
     import numpy as np
@@ -193,7 +195,7 @@ def _plain(d: dict | None) -> dict | None:
     out = {}
     for k, v in d.items():
         if isinstance(v, dict):
-            out[k] = _plain(v)
+            out[k] = _storable(v)
         elif isinstance(v, (str, bool, int, float, np.ndarray, np.generic)):
             out[k] = v
         elif isinstance(v, (list, tuple)):
@@ -258,7 +260,7 @@ def entry_from_record(sample: PlannedSample, attempt: int, record, *, measuremen
         photo_info={} if photo is None else {k: v for k, v in (("mm_per_px", photo.mm_per_px),
                                                                 ("taken_at", photo.taken_at),
                                                                 ("source", photo.source)) if v is not None},
-        vision=vision, config=record.config, config_hash=record.config_hash or "", sim=_plain(sim),
+        vision=vision, config=record.config, config_hash=record.config_hash or "", sim=_storable(sim),
         notes=_record_notes(sample, record), retries=int(record.retries or 0),
     )
 
@@ -369,7 +371,7 @@ def failed_entry(sample: PlannedSample, attempt: int, reason: str, *, started_at
     return TestEntry(sample_id=sample.sample_id, attempt=attempt, status="failed", reason=reason,
                      diameter_mm=sample.diameter_mm, thickness_mm=sample.thickness_mm,
                      length_mm=sample.length_mm, free_length_mm=float(sample.length_mm - clamp_length_mm),
-                     started_at=started_at, finished_at=dataset.store._utc_now())
+                     started_at=started_at, finished_at=recordkit.utc_now())
 
 
 @dataclass(frozen=True)
@@ -617,7 +619,7 @@ def _one_test(session, sample: PlannedSample, attempt: int, *, stop, reporter, i
     """
     import vision
 
-    started = dataset.store._utc_now()
+    started = recordkit.utc_now()
     try:
         tube = mechanics.Tube.uniform(sample.diameter_mm, sample.thickness_mm, sample.length_mm)
         if session.sim is not None:

@@ -15,7 +15,6 @@ note saying why and when.
 
 from __future__ import annotations
 
-import datetime as _dt
 import errno
 import fcntl
 import hashlib
@@ -24,6 +23,8 @@ import os
 from pathlib import Path
 
 import h5py
+
+from recordkit import utc_now
 
 from dataset.atomic import fsync_dir, write_text_atomic
 
@@ -106,7 +107,7 @@ def quarantine(folder: str | Path, file: str | Path, reason: str) -> Path:
         dest = qdir / f"{src.name}.{n}"
     os.replace(src, dest)  # same file system: atomic, and the bytes are kept as they are
     note = {"file": src.name, "moved_from": str(src), "reason": reason,
-            "quarantined_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+            "quarantined_at": utc_now()}
     write_text_atomic(dest.with_name(dest.name + ".why.json"), json.dumps(note, indent=2))
     fsync_dir(folder)
     return dest

@@ -22,7 +22,6 @@ folder holds a test the index does not list) and read the folder instead; the ne
 from __future__ import annotations
 
 import contextlib
-import datetime as _dt
 import fcntl
 import json
 import logging
@@ -36,6 +35,8 @@ from typing import Iterable
 import h5py
 import numpy as np
 import pandas as pd
+
+import recordkit
 
 from dataset.atomic import TEMP_PREFIX, atomic_path, write_text_atomic
 from dataset.errors import CampaignError, DamagedFileError
@@ -53,10 +54,6 @@ LOCK_NAME = ".lock"
 #: :func:`dataset.integrity.writer_active` probe holds a shared lock for microseconds; this keeps such a
 #: probe from ever turning a writer away.
 LOCK_RETRY_S = 1.0
-
-
-def _utc_now() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
 def tests_dir(path: str | Path) -> Path:
@@ -466,8 +463,8 @@ class CampaignWriter:
                                 "(nothing was changed)")
         folder.mkdir(parents=True, exist_ok=True)
         meta = {"material": material, "printer": printer, "operator": operator,
-                "schema_version": SCHEMA_VERSION, "software_version": software_version or _software_version(),
-                "created_at": created_at or _utc_now(), "force_target_n": force_target_n,
+                "schema_version": SCHEMA_VERSION, "software_version": software_version or recordkit.software_version(),
+                "created_at": created_at or recordkit.utc_now(), "force_target_n": force_target_n,
                 "free_length_mm": free_length_mm, "simulated": bool(simulated), "plan": list(plan),
                 **(extra or {})}
         write_text_atomic(folder / META_NAME, json.dumps(meta, indent=2, sort_keys=True))
@@ -532,15 +529,6 @@ def _split_test_file(name: str) -> tuple[str, int]:
     if len(parts) >= 3 and parts[2] == "h5" and parts[1].isdigit():
         return parts[0], int(parts[1])
     return "", 0
-
-
-def _software_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return f"bendlab {version('bendlab')}"
-    except PackageNotFoundError:
-        return "bendlab (source tree)"
 
 
 # ---- reading ---------------------------------------------------------------------------------------------

@@ -8,25 +8,12 @@ the index rebuilt, so a kill while storing one loses at most that one.
 
 from __future__ import annotations
 
-import datetime as _dt
 import json
-import math
 from pathlib import Path
 
+from recordkit import json_safe, utc_now
+
 from dataset.store import CampaignWriter, load_metadata
-
-
-def _plain(obj):
-    """JSON-safe copy: arrays to lists, NaN and inf to None (campaign.json must stay strict JSON)."""
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if hasattr(obj, "tolist"):
-        return _plain(obj.tolist())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def store_verification(path: str | Path, record: dict) -> int:
@@ -39,7 +26,7 @@ def store_verification(path: str | Path, record: dict) -> int:
         What ``bendlab verify --json`` prints (``max_deviation_pct``, ``rms_deviation_pct``, ``pass``, ...),
         plus anything JSON-able (the measurement, the design's path).
     """
-    rec = _plain(record) | {"stored_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+    rec = json_safe(record) | {"stored_at": utc_now()}
     json.dumps(rec)  # refuse a record that cannot be stored before touching the campaign
     with CampaignWriter.open(path) as writer:
         items = list(writer.meta.get("verifications", []))

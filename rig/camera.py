@@ -6,7 +6,6 @@ Sources (OpenCV ``VideoCapture`` devices, image files, the simulated camera in `
 
 from __future__ import annotations
 
-import datetime as _dt
 from dataclasses import dataclass, field
 from typing import Annotated, Literal, Protocol, runtime_checkable
 
@@ -14,6 +13,7 @@ import numpy as np
 from pydantic import Field, PlainValidator, field_validator, model_validator
 
 from confkit import Strict
+from recordkit import utc_now
 
 
 @dataclass(frozen=True)
@@ -213,10 +213,6 @@ class CameraConfigError(CameraError):
     bad input, not a device that did not answer."""
 
 
-def _now() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
-
-
 class _Closing:
     def __enter__(self):
         return self
@@ -253,7 +249,7 @@ class FileCamera(_Closing):
             raise CameraConfigError(f"camera.path = {self.path!r}: {exc}") from None
 
     def capture(self) -> Photo:
-        return Photo(self._read(), _now(), f"file:{self.path}", self.mm_per_px, None, self.calibration)
+        return Photo(self._read(), utc_now(timespec="milliseconds"), f"file:{self.path}", self.mm_per_px, None, self.calibration)
 
 
 class OpenCVCamera(_Closing):
@@ -285,7 +281,7 @@ class OpenCVCamera(_Closing):
             raise CameraError(f"camera {self.device} returned no frame; is another program using it?")
         if frame.ndim == 3:
             frame = self._cv2.cvtColor(frame, self._cv2.COLOR_BGR2RGB)
-        return Photo(frame, _now(), f"opencv:{self.device}", self.mm_per_px, None, self.calibration)
+        return Photo(frame, utc_now(timespec="milliseconds"), f"opencv:{self.device}", self.mm_per_px, None, self.calibration)
 
     def close(self) -> None:
         self._cap.release()

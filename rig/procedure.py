@@ -19,11 +19,11 @@ from __future__ import annotations
 import logging
 import math
 import time
-from datetime import datetime, timezone
 
 import numpy as np
 
 import confkit
+from recordkit import utc_now
 from rig.config import HoldConfig, ProcedureConfig
 from rig.control import AdaptiveForceController, Backlash, MovingAverage, estimate_contact
 from rig.errors import CommsError, RigError, TravelLimitError
@@ -43,10 +43,6 @@ class _Abort(Exception):
 #: ``BendRecord.abort_kind`` values.  "polarity" and "tare" are set-up faults that a retry does not fix.
 ABORT_KINDS = ("operator", "interrupted", "ceiling", "watchdog", "polarity", "tare", "no_contact",
                "settle_timeout", "travel_limit", "drive_alarm", "device", "error")
-
-
-def _utc() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
 
 
 class _Run:
@@ -376,7 +372,7 @@ def run_bend_test(session, tube, *, hold: HoldConfig | None = None, procedure: P
     cfg = session.config
     if session.sim is not None and session.sim.tube is not tube:
         session.sim.load_specimen(tube)
-    started = _utc()
+    started = utc_now(timespec="milliseconds")
     run = _Run(session, tube, hold, progress, capture, stop, procedure)
     status, reason, kind = "ok", "hold complete", None
     try:
@@ -416,5 +412,5 @@ def run_bend_test(session, tube, *, hold: HoldConfig | None = None, procedure: P
         deflection_mm=run.deflection, position_mm=run.position, specimen=specimen,
         retries=int(session.retries - run.retries0), sim=run.sim_truth, traces=traces, events=run.events,
         settle_time_s=run.settle, loop_rate_hz=run.loop_rate, config=cfg.model_dump(mode="json"),
-        config_hash=confkit.config_hash(cfg), started_at=started, finished_at=_utc(), photo=run.photo,
+        config_hash=confkit.config_hash(cfg), started_at=started, finished_at=utc_now(timespec="milliseconds"), photo=run.photo,
     )

@@ -4,17 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-
-def _software_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("bendlab")
-    except PackageNotFoundError:
-        return "unknown"
+from recordkit import software_version
 
 
-_version = _software_version()
 
 #: phase codes used in ``traces["phase"]``
 PHASE_NAMES = ("connect", "tare", "approach_fast", "approach_slow", "load", "hold", "capture", "unload",
@@ -96,7 +88,7 @@ class BendRecord:
     photo: object | None = field(default=None, compare=False)
     abort_kind: str | None = None
     phase_names: tuple = PHASE_NAMES
-    software_version: str = _version
+    software_version: str = field(default_factory=software_version)
 
     @property
     def ok(self) -> bool:

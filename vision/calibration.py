@@ -10,7 +10,6 @@ deviations the bend tests exist to measure, so a real camera needs this calibrat
 
 from __future__ import annotations
 
-import datetime as _dt
 import json
 import logging
 from dataclasses import dataclass, field, replace
@@ -21,6 +20,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from confkit import Strict
+from recordkit import utc_now
 from vision.errors import BoardNotFoundError, CalibrationError, CalibrationQualityError, VisionError
 from vision.image import to_gray
 
@@ -312,7 +312,7 @@ def calibrate(images, *, board: BoardSpec | None = None, plane_image=None, refer
         image_size=size, camera_matrix=k, dist_coeffs=dist.ravel(), homography=hom,
         reprojection_error_px=float(rms), plane_error_mm=plane_err, n_views=len(objs),
         mm_per_px=_scale_at(hom, k, dist, (w - 1) / 2, (h - 1) / 2), reference=None,
-        board=spec.model_dump(), created_at=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        board=spec.model_dump(), created_at=utc_now(),
     )
     if reference_image is not None:
         cal = with_reference(cal, reference_image, clamp=reference_clamp)

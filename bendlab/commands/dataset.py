@@ -7,7 +7,6 @@ left samples without an ok test); 2 bad input; 3 a device did not answer.
 from __future__ import annotations
 
 import math
-import os
 import signal
 import sys
 import threading

@@ -34,6 +34,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 
 from confkit import Strict
+from recordkit import json_safe
 from bendlab.service.models import (CampaignMetadata, CampaignSummary, Column, DamagedFile, Error, ModelInfo,
                                     SampleRow, SamplesTable, TestRecord, TestSummary, Trace)
 
@@ -100,21 +101,6 @@ def is_loopback(host: str) -> bool:
 
 def _finite(x):
     return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else x
-
-
-def _jsonable(obj):
-    """Arrays to lists, NaN to None, numpy scalars to Python."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return _jsonable(obj.item())
-    if isinstance(obj, float):
-        return _finite(obj)
-    return obj
 
 
 def build_app(settings: ServiceSettings) -> FastAPI:
@@ -346,7 +332,7 @@ def build_app(settings: ServiceSettings) -> FastAPI:
         path = campaign_path(name)
         table = table_of(path, name, links_out(path))
         units = {c: u for c, u, _ in SAMPLE_COLUMNS + SIM_COLUMNS}
-        rows = [SampleRow(**_jsonable(r)) for r in table.to_dict(orient="records")]
+        rows = [SampleRow(**json_safe(r)) for r in table.to_dict(orient="records")]
         return SamplesTable(campaign=name, columns=[Column(name=c, unit=units[c]) for c in table.columns], rows=rows)
 
     @app.get("/campaigns/{name}/samples.csv", summary="The samples table (CSV)", response_class=Response,
@@ -377,7 +363,7 @@ def build_app(settings: ServiceSettings) -> FastAPI:
         links = {"trace": f"{base}/trace"}
         if e.photo is not None:
             links |= {"photo": f"{base}/photo.png", "overlay": f"{base}/overlay.png"}
-        photo = None if e.photo is None else {**_jsonable(e.photo_info), "shape": list(e.photo.shape),
+        photo = None if e.photo is None else {**json_safe(e.photo_info), "shape": list(e.photo.shape),
                                              "dtype": str(e.photo.dtype)}
         return TestRecord(
             campaign=name, test_id=e.test_id, sample_id=e.sample_id, attempt=e.attempt, status=e.status,
@@ -387,8 +373,8 @@ def build_app(settings: ServiceSettings) -> FastAPI:
                                                          "hold_duration_s", "deflection_mm", "phi_rad",
                                                          "arc_length_mm", "metric_per_mm")},
             started_at=e.started_at, finished_at=e.finished_at, retries=e.retries,
-            trace_length=len(e.traces.get("time_s", ())), photo=photo, vision=_jsonable(e.vision),
-            config=e.config, config_hash=e.config_hash, sim=_jsonable(e.sim), notes=e.notes, links=links)
+            trace_length=len(e.traces.get("time_s", ())), photo=photo, vision=json_safe(e.vision),
+            config=e.config, config_hash=e.config_hash, sim=json_safe(e.sim), notes=e.notes, links=links)
 
     @app.get("/campaigns/{name}/tests/{test_id}/trace", response_model=Trace,
              summary="Force and position against time (JSON; ?format=csv for CSV)",

@@ -19,12 +19,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 import tempfile
 from pathlib import Path
 
 from design.models.base import Envelope, LoadCase, ThicknessModel
+from recordkit import json_safe, software_version
 
 SCHEMA = "bendlab.thickness-model"
 SCHEMA_VERSION = 1
@@ -34,28 +34,13 @@ class ModelFileError(ValueError):
     """A model file that cannot be used (missing, corrupted, newer schema, unknown method)."""
 
 
-def _clean(obj):
-    """JSON-safe copy: non-finite floats become None (strict JSON has no NaN)."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if hasattr(obj, "tolist"):
-        return _clean(obj.tolist())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 def _digest(body: dict) -> str:
     return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()).hexdigest()
 
 
 def model_document(model: ThicknessModel) -> dict:
     """The JSON document of a model (with its hash)."""
-    from design.models.training import software_version
-
-    body = _clean({"schema": SCHEMA, "schema_version": SCHEMA_VERSION, **model.to_dict(),
+    body = json_safe({"schema": SCHEMA, "schema_version": SCHEMA_VERSION, **model.to_dict(),
                    "software_version": software_version()})
     return {**body, "sha256": _digest(body)}
 

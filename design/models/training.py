@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-from datetime import datetime, timezone
 
 from dataclasses import dataclass
 
@@ -14,18 +13,9 @@ from design.models.data import TrainingData, envelope_from, load_case_from
 from design.models.oracle import oracle_from_campaign
 from design.models.registry import METHODS, fit_method, method_class
 from design.models.validation import CVResult, compare_data, cross_validate, pick_best
+from recordkit import software_version, utc_now
 
 log = logging.getLogger(__name__)
-
-
-def software_version() -> str:
-    """The installed bendlab version (read from the package metadata, so design needs no app import)."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("bendlab")
-    except PackageNotFoundError:
-        return "0.0.0+source"
 
 
 @dataclass(frozen=True)
@@ -110,7 +100,7 @@ def train_with_results(samples_df: pd.DataFrame, metadata: dict, *, method: str 
                      "material": metadata.get("material"), "simulated": bool(metadata.get("simulated", False))},
         "seed": int(seed),
         "software_version": software_version(),
-        "trained_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "trained_at": utc_now(),
         "n_samples": len(data),
         "excluded_samples": int((samples_df["status"].astype(str) != "ok").sum()),
     }

@@ -8,9 +8,10 @@ did.  How the bench looks (backdrop, tube, fixtures, light) is the ``[camera.sim
 
 from __future__ import annotations
 
-import datetime as _dt
 
 import numpy as np
+
+from recordkit import utc_now
 
 from rig.camera import (DEFAULT_CLAMP_LENGTH_MM, DEFAULT_FREE_LENGTH_MM, DEFAULT_JAW_HEIGHT_MM, Photo,
                         SimCameraConfig)
@@ -70,7 +71,7 @@ class SimCamera:
     def capture(self) -> Photo:
         """One photo of the scene now, with its ground truth."""
         image, truth = render_scene(self.world.scene(), self.model, rng=self.rng, style=self.style)
-        return Photo(image=image, taken_at=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds"),
+        return Photo(image=image, taken_at=utc_now(timespec="milliseconds"),
                      source="sim", mm_per_px=self.model.mm_per_px, truth=truth)
 
     def empty_photo(self) -> np.ndarray:
