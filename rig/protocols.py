@@ -7,6 +7,15 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 
+@runtime_checkable
+class Clock(Protocol):
+    """Monotonic time in s and a sleep in the same time base (the wall clock, or the simulator's scaled one)."""
+
+    def now(self) -> float: ...
+
+    def sleep(self, seconds: float) -> None: ...
+
+
 @dataclass(frozen=True)
 class Reading:
     """One measured value.

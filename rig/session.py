@@ -15,7 +15,8 @@ from rig.config import LinkConfig, RigConfig
 from rig.drivers.force import AsciiForceGauge, ModbusForceSensor
 from rig.drivers.vise import ModbusVise
 from rig.errors import CommsError, RigError
-from rig.sim.clock import ScaledClock, WallClock
+from rig.clock import WallClock
+from rig.sim.clock import ScaledClock
 from rig.transport.ascii import AsciiLink
 from rig.transport.modbus import ModbusLink
 

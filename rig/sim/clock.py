@@ -1,33 +1,12 @@
-"""Clocks: wall time, and a scaled clock so a simulated test runs faster through the same wires.
+"""The simulated rig's clock: a scaled clock, so a simulated test runs faster through the same wires.
 
-The session, the procedure and the simulated world share one clock.  Comms timeouts stay in wall time.
+The session, the procedure and the simulated world share one clock (:class:`rig.protocols.Clock`; a real
+rig's is :class:`rig.clock.WallClock`).  Comms timeouts stay in wall time.
 """
 
 from __future__ import annotations
 
 import time
-from typing import Protocol
-
-
-class Clock(Protocol):
-    """Monotonic time in s and a sleep in the same time base."""
-
-    def now(self) -> float: ...
-
-    def sleep(self, seconds: float) -> None: ...
-
-
-class WallClock:
-    """Real time (``time.monotonic``)."""
-
-    time_scale = 1.0
-
-    def now(self) -> float:
-        return time.monotonic()
-
-    def sleep(self, seconds: float) -> None:
-        if seconds > 0:
-            time.sleep(seconds)
 
 
 class ScaledClock:
