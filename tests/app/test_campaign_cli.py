@@ -102,7 +102,7 @@ def test_a_camera_that_cannot_work_is_bad_input_not_a_traceback(tmp_path):
     r = _run("campaign", "run", plan, "--rig", "configs/rig-sim.toml", "--out", tmp_path / "c.h5",
              "--on-failure", "skip", "--set", "camera.kind='file'", "--set", "camera.path='no-such-photo.png'")
     assert r.exit_code == 2, r.output
-    assert "key 'camera'" in r.output and "not a readable image" in r.output
+    assert "key 'camera'" in r.output and "no such image file" in r.output
     r = _run("bend", "--rig", "configs/rig-sim.toml", "--diameter", 10, "--thickness", 2,
              "--set", "camera.kind='file'", "--set", "camera.path='no-such-photo.png'")
     assert r.exit_code == 2 and "key 'camera'" in r.output
