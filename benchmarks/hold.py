@@ -63,7 +63,7 @@ def main() -> None:
     head = ("link", "D mm", "t mm", "status", "settle s", "max err %", "mean err %", "loop Hz(sim)",
             "loop Hz(wall)", "wire Hz(wall)", "loop/wire", "test s(wall)", "tip deg")
     print(" | ".join(f"{h:>12}" for h in head))
-    for label, d, t, st, settle, hold, loop, loop_wall, wire, wall, retries, defl, tip in rows:
+    for label, d, t, st, settle, hold, loop, loop_wall, wire, wall, _retries, _defl, tip in rows:
         max_err = np.nan if hold is None else 100 * hold.max_abs_error_n / 0.373
         mean_err = np.nan if hold is None else 100 * (hold.mean_n - 0.373) / 0.373
         vals = (label, f"{d:g}", f"{t:g}", st, f"{settle or np.nan:.2f}", f"{max_err:.2f}", f"{mean_err:+.3f}",
