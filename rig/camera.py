@@ -1,19 +1,22 @@
 """Camera sources: the interface the bend test's capture hook talks to, and the photo it returns.
 
 Sources (OpenCV ``VideoCapture`` devices, image files, the simulated camera in ``rig.sim``) all satisfy
-:class:`Camera`.  ``open_camera(config, *, world=None)`` builds the one a rig config asks for.
+:class:`Camera`.  ``open_camera(config)`` builds the one a real rig's config asks for; the simulated rig opens
+its cameras with :func:`rig.sim.camera.open_rig_camera`, which adds the simulated one.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
-from typing import Annotated, Literal, Protocol, runtime_checkable
+from typing import Annotated, Literal, Optional, Protocol, get_type_hints, runtime_checkable
 
 import numpy as np
-from pydantic import Field, PlainValidator, field_validator, model_validator
+from pydantic import Field, PlainValidator, create_model, field_validator, model_validator
 
 from confkit import Strict
 from recordkit import utc_now
+from rig.camera_styles import STYLES, RenderStyle, named_style
 
 
 @dataclass(frozen=True)
@@ -71,57 +74,39 @@ def _colour(value):
 Colour = Annotated[float | tuple[float, float, float], PlainValidator(_colour)]
 
 
-class StyleConfig(Strict):
+def _style_keys() -> dict:
+    """The keys of ``[camera.sim.style]``: ``name``, then every field of :class:`RenderStyle`, optional (a key
+    left out keeps the named style's value), typed and ranged as the field declares."""
+    hints = get_type_hints(RenderStyle)
+    keys: dict = {"name": (str, "default")}
+    for f in dataclasses.fields(RenderStyle):
+        kind = Colour if f.metadata.get("colour") else hints[f.name]
+        keys[f.name] = (Optional[kind], Field(None, **f.metadata.get("bounds", {})))
+    return keys
+
+
+class StyleConfig(create_model("StyleKeys", __base__=Strict, **_style_keys())):
     """The ``[camera.sim.style]`` table: how the simulated bench looks.
 
-    ``name`` picks one of the named benches of :data:`rig.sim.styles.STYLES` ("default" is the scene the
+    ``name`` picks one of the named benches of :data:`rig.camera_styles.STYLES` ("default" is the scene the
     simulated camera always drew: a dark grey tube, mid-grey jaws and platform, a plain light backdrop);
-    any other key overrides that field of :class:`rig.sim.styles.RenderStyle` (levels in counts 0-255, a
-    colour as one grey level or [R, G, B]; the meaning and unit of each field are in its docstring).  A key
-    left out keeps the named style's value.
+    any other key overrides that field of :class:`rig.camera_styles.RenderStyle` (levels in counts 0-255, a
+    colour as one grey level or [R, G, B]; the meaning, unit and range of each field are in its
+    declaration).  A key left out keeps the named style's value.  The keys are built from ``RenderStyle``'s
+    fields, so a new look field is declared once, there.
     """
 
-    name: str = "default"
-    background: Colour | None = None
-    tube: Colour | None = None
-    jaws: Colour | None = None
-    platform: Colour | None = None
-    # ranges: fractions of a level are 0..1, sizes and spreads are >= 0 (RenderStyle's docstring says what
-    # each means); a value outside would render a photo no bench gives, silently
-    shading: float | None = Field(None, ge=0, le=1)
-    lighting: float | None = Field(None, ge=0, le=1)
-    blur_px: float | None = Field(None, ge=0, le=50)
-    noise: float | None = Field(None, ge=0, le=255)
-    texture: str | None = None
-    texture_minor: Colour | None = None
-    texture_major: Colour | None = None
-    gloss: float | None = Field(None, ge=0, le=1)
-    gloss_at: float | None = Field(None, ge=-1, le=1)
-    gloss_width: float | None = Field(None, gt=0, le=1)
-    vignetting: float | None = Field(None, ge=0)
-    gradient: float | None = Field(None, ge=-1, le=1)
-    gradient_deg: float | None = Field(None, ge=-360, le=360)
-    sensor: Colour | None = None
-    ruler: Colour | None = None
-    #: 0 to 3 things on the bench (a cable, a spare tube, a screwdriver)
-    clutter: int | None = Field(None, ge=0, le=3)
-    clutter_seed: int | None = Field(None, ge=0)
-
     def overrides(self) -> dict:
-        """The fields of :class:`rig.sim.styles.RenderStyle` this table sets."""
+        """The fields of :class:`rig.camera_styles.RenderStyle` this table sets."""
         return {k: v for k, v in self if k != "name" and v is not None}
 
-    def render_style(self):
-        """The :class:`rig.sim.styles.RenderStyle` this table describes."""
-        from rig.sim.styles import named_style  # cv2 and the style table: only where a style is asked for
-
+    def render_style(self) -> RenderStyle:
+        """The :class:`rig.camera_styles.RenderStyle` this table describes."""
         return named_style(self.name, **self.overrides())
 
     @field_validator("name")
     @classmethod
     def _known(cls, name: str) -> str:
-        from rig.sim.styles import STYLES
-
         if name not in STYLES:
             raise ValueError(f"unknown camera style {name!r}; known styles: {', '.join(STYLES)}")
         return name
@@ -169,7 +154,6 @@ class SimCameraConfig(Strict):
     jaw_height_mm: float | None = Field(None, gt=0)
     #: numpy's generators take seeds >= 0
     seed: int = Field(0, ge=0)
-    # a factory, so that importing this module does not load the style table (and cv2) for the default
     style: StyleConfig = Field(default_factory=StyleConfig)
 
     @model_validator(mode="after")
@@ -287,26 +271,23 @@ class OpenCVCamera(_Closing):
         self._cap.release()
 
 
-def open_camera(config: CameraConfig, *, world=None) -> Camera:
-    """The camera a ``[camera]`` config asks for.
+def open_camera(config: CameraConfig) -> Camera:
+    """The camera a ``[camera]`` config asks for, on a real rig.
+
+    The simulated camera (``kind = "sim"``) photographs the simulated rig's world, so the simulated rig opens
+    it (:func:`rig.sim.camera.open_rig_camera`); here it is refused.
 
     Parameters
     ----------
     config : CameraConfig
-    world : rig.sim.world.SimWorld, optional
-        The simulated rig (needed for ``kind = "sim"``): the camera photographs ``world.scene()``.
 
     Raises
     ------
     CameraError
-        No simulated world for a sim camera, no such device, or an unreadable file.
+        A sim camera without the simulated rig, no such device, or an unreadable file.
     """
     if config.kind == "sim":
-        if world is None:
-            raise CameraConfigError("camera.kind = 'sim' needs the simulated rig (a [sim] section in the rig config)")
-        from rig.sim.camera import SimCamera
-
-        return SimCamera(world, config.sim)
+        raise CameraConfigError("camera.kind = 'sim' needs the simulated rig (a [sim] section in the rig config)")
     if config.kind == "file":
         if not config.path:
             raise CameraConfigError("camera.kind = 'file' needs camera.path = 'photo.png'")

@@ -165,7 +165,12 @@ def open_rig(config: RigConfig, *, clock=None) -> RigSession:
         from rig.camera import CameraConfigError, CameraError, open_camera  # imported late on purpose
 
         try:
-            session.camera = open_camera(config.camera, world=world)
+            if world is not None:
+                from rig.sim.camera import open_rig_camera
+
+                session.camera = open_rig_camera(config.camera, world=world)
+            else:
+                session.camera = open_camera(config.camera)
         except BaseException as exc:
             session.close()
             # the commands report config errors (exit 2) and devices that do not answer (exit 3) by key

@@ -13,8 +13,8 @@ import numpy as np
 
 from recordkit import utc_now
 
-from rig.camera import (DEFAULT_CLAMP_LENGTH_MM, DEFAULT_FREE_LENGTH_MM, DEFAULT_JAW_HEIGHT_MM, Photo,
-                        SimCameraConfig)
+from rig.camera import (DEFAULT_CLAMP_LENGTH_MM, DEFAULT_FREE_LENGTH_MM, DEFAULT_JAW_HEIGHT_MM, Camera,
+                        CameraConfig, Photo, SimCameraConfig, open_camera)
 from rig.sim.board import board_poses, render_board_photo
 from rig.sim.render import CameraModel, render_scene, rig_framing
 
@@ -121,3 +121,18 @@ def _board_kw(board) -> dict:
     return {"squares": tuple(b.get("squares", (11, 8))), "square_mm": float(b.get("square_mm", 10.0)),
             "marker_mm": float(b.get("marker_mm", 7.0)), "dictionary": str(b.get("dictionary", "DICT_5X5_100")),
             "legacy_pattern": bool(b.get("legacy_pattern", False))}
+
+
+def open_rig_camera(config: CameraConfig, *, world) -> Camera:
+    """The camera a ``[camera]`` config asks for on the simulated rig: a :class:`SimCamera` of ``world`` for
+    ``kind = "sim"``, any other kind as on a real rig (:func:`rig.camera.open_camera`).
+
+    Parameters
+    ----------
+    config : CameraConfig
+    world : object with ``scene() -> rig.sim.scene.TubeScene``
+        The simulated rig (``rig.sim.world.SimWorld``); see :class:`SimCamera`.
+    """
+    if config.kind == "sim":
+        return SimCamera(world, config.sim)
+    return open_camera(config)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rig.camera import Camera, CameraConfig, CameraError, FileCamera, Photo, SimCameraConfig, open_camera
-from rig.sim.camera import SimCamera
+from rig.sim.camera import SimCamera, open_rig_camera
 from tests.vision.conftest import bent_scene
 from vision import measure_photo
 from vision.image import write_image
@@ -23,7 +23,7 @@ class SceneHolder:
 
 
 def test_sim_camera_photo_measures_out_of_the_box():
-    cam = open_camera(CameraConfig(kind="sim"), world=SceneHolder(bent_scene(12.0, 3.0, 45.0)))
+    cam = open_rig_camera(CameraConfig(kind="sim"), world=SceneHolder(bent_scene(12.0, 3.0, 45.0)))
     assert isinstance(cam, Camera)
     with cam:
         photo = cam.capture()
