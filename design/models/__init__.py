@@ -21,7 +21,7 @@ True
 
 from design.models.base import Envelope, ExtrapolationWarning, LoadCase, ThicknessModel
 from design.models.campaign import Campaign, load_campaign
-from design.models.data import TrainingData
+from design.models.data import TrainingData, envelope_from, load_case_from
 from design.models.modelfile import ModelFileError, load_model, save_model
 from design.models.oracle import ElasticaOracle, Oracle, creep_modulus_mpa, oracle_from_campaign
 from design.models.registry import METHODS, fit_method
@@ -32,8 +32,6 @@ from design.models.validation import CVResult, compare_data, cross_validate, for
 
 def compare(samples_df, metadata, *, methods=None, seed=0, oracle="campaign", progress=None) -> list:
     """Cross-validated figures (:class:`CVResult`) of every method (or ``methods``) on a campaign table."""
-    from design.models.data import envelope_from, load_case_from
-
     data = TrainingData.from_frame(samples_df)
     if isinstance(oracle, str):
         oracle = oracle_from_campaign(samples_df, metadata)

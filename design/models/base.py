@@ -21,6 +21,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 import mechanics
+from design.models.fileformat import write_document
 from mechanics.elastica import PHI_MAX
 
 log = logging.getLogger(__name__)
@@ -260,7 +261,7 @@ class ThicknessModel(abc.ABC):
         return self.force_n * self.free_length_mm**2 / (alpha * mechanics.second_moment_mm4(d, t))
 
     def to_dict(self) -> dict[str, Any]:
-        """Everything the model file stores except the schema header (see :mod:`design.models.modelfile`)."""
+        """Everything the model file stores except the schema header (see :mod:`design.models.fileformat`)."""
         env = asdict(self.envelope)
         env["diameter_range_mm"] = list(env["diameter_range_mm"])
         env["metric_range_per_mm"] = list(env["metric_range_per_mm"])
@@ -274,10 +275,11 @@ class ThicknessModel(abc.ABC):
         }
 
     def save(self, path) -> None:
-        """Write the model file (JSON, see :mod:`design.models.modelfile`) atomically."""
-        from design.models.modelfile import save_model
+        """Write the model file (JSON, see :mod:`design.models.fileformat`) atomically.
 
-        save_model(self, path)
+        Read it back with :func:`design.models.load_model`.
+        """
+        write_document(self.to_dict(), path)
 
     def __repr__(self) -> str:
         return (f"<{type(self).__name__} method={self.method!r} t=[{self.envelope.t_min_mm:g}, "

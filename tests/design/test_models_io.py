@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from design.models import METHODS, ExtrapolationWarning, ModelFileError, load_model, train
-from design.models.modelfile import SCHEMA_VERSION, _digest
+from design.models.fileformat import SCHEMA_VERSION, digest
 from tests.design.models_fixtures import sim_campaign  # noqa: F401  (fixture)
 
 
@@ -67,7 +67,7 @@ def _rewrite(path, mutate, rehash=True):
     doc.pop("sha256")
     mutate(doc)
     if rehash:
-        doc["sha256"] = _digest(doc)
+        doc["sha256"] = digest(doc)
     path.write_text(json.dumps(doc))
 
 
