@@ -45,7 +45,7 @@ def _thickness(mesh, kind):
 def case_ours(path, grid, kind):
     import numpy as np
 
-    from design.hollow import _checks, _Surface, hollow
+    from design.hollow import check_hollow, hollow, wall_surface
 
     mesh = _load(path)
     t = _thickness(mesh, kind)
@@ -54,8 +54,7 @@ def case_ours(path, grid, kind):
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     # the checks hollow(check=True) runs, timed apart
     t0 = time.perf_counter()
-    t_v = np.full(len(mesh.vertices), t) if np.ndim(t) == 0 else t
-    checks = _checks(res.mesh, res.inner, _Surface(mesh.vertices, mesh.faces, t_v), res.report["cell_mm"], 20000, 0)
+    checks = check_hollow(res, wall_surface(mesh, t), sample_points=20000, seed=0)
     t_checks = time.perf_counter() - t0
     return {"seconds": wall, "cpu_seconds": cpu, "checks_seconds": t_checks, "stages_s": res.report["timings_s"],
             "faces_out": int(len(res.mesh.faces)), "distance_queries": res.report["distance_queries"],
@@ -70,7 +69,7 @@ def case_baseline(path, grid, kind):
     import numpy as np
     from skimage.measure import marching_cubes
 
-    from design.hollow import _Surface
+    from design.hollow import WallSurface
 
     mesh = _load(path)
     t = _thickness(mesh, kind)
@@ -85,7 +84,7 @@ def case_baseline(path, grid, kind):
     d, i, c, _ = igl.signed_distance(pts, np.asarray(mesh.vertices), np.asarray(mesh.faces, dtype=np.int64),
                                      sign_type=igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL)
     t_sd = time.perf_counter() - t0
-    surf = _Surface(mesh.vertices, mesh.faces, t_v)
+    surf = WallSurface(mesh.vertices, mesh.faces, t_v)
     ds = (d + surf.thickness_at(i, c)).reshape(tuple(dims)).astype(np.float32)
     verts, faces, _, _ = marching_cubes(ds, level=0.0, spacing=(h, h, h))
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0

@@ -69,8 +69,38 @@ class HollowResult:
     report: dict = field(default_factory=dict)
 
 
-class _Surface:
-    """The outer surface with its thickness field: exact d and d_s queries (mm)."""
+class WallSurface:
+    """A closed outer surface with its wall-thickness field: exact d and d_s queries, mm.
+
+    d is the signed distance to the surface (negative inside), d_s = d + t(q) the shifted distance whose
+    zero set is the inner surface of the wall (see the module docstring).  One AABB tree is built once;
+    signs come from pseudonormals (angle-weighted at corners, face pairs at edges).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float, mm
+    faces : (F, 3) int
+        Closed, consistently oriented (outward normals).
+    thickness : (V,) float, mm
+        Wall thickness at each vertex.
+
+    Attributes
+    ----------
+    V : (V, 3) float, mm
+    F : (F, 3) int64
+    t : (V,) float, mm
+    n_queries : int
+        Distance queries answered so far (points).
+
+    Examples
+    --------
+    >>> import trimesh
+    >>> box = trimesh.creation.box(extents=(2, 2, 2))
+    >>> surf = WallSurface(box.vertices, box.faces, np.full(len(box.vertices), 0.5))
+    >>> d, ds = surf.shifted([[0, 0, 0], [0, 0, 0.75]])
+    >>> d.tolist(), ds.tolist()
+    ([-1.0, -0.25], [-0.5, 0.25])
+    """
 
     def __init__(self, vertices, faces, thickness):
         self.V = np.ascontiguousarray(vertices, dtype=float)
@@ -227,8 +257,25 @@ def signed_distance(mesh, points):
     >>> d.tolist()
     [-1.0, 2.0]
     """
-    surf = _Surface(mesh.vertices, mesh.faces, np.zeros(len(mesh.vertices)))
+    surf = WallSurface(mesh.vertices, mesh.faces, np.zeros(len(mesh.vertices)))
     return surf.distance(np.asarray(points, dtype=float).reshape(-1, 3))
+
+
+def wall_surface(mesh, thickness) -> WallSurface:
+    """The outer surface of ``mesh`` with its wall field, as :func:`hollow` queries it.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        Closed, consistently oriented mesh, mm.
+    thickness : float or (V,) array_like, mm
+        One wall for all vertices or one per vertex; checked as :func:`hollow` checks it.
+
+    Returns
+    -------
+    WallSurface
+    """
+    return WallSurface(mesh.vertices, mesh.faces, _vertex_thickness(mesh, thickness))
 
 
 def _vertex_thickness(mesh, thickness):
@@ -292,7 +339,7 @@ def hollow(mesh, thickness, *, grid=256, min_wall_cells=2.0, thin_wall="refuse",
         raise HollowError("the mesh is not closed and consistently oriented; load it with "
                           "design.meshio.load_mesh (or `--repair`) first")
     t_vert = _vertex_thickness(mesh, thickness)
-    surf = _Surface(mesh.vertices, mesh.faces, t_vert)
+    surf = WallSurface(mesh.vertices, mesh.faces, t_vert)
     lo_corner = surf.V.min(axis=0)
     extent = surf.V.max(axis=0) - lo_corner
     if grid < 8:
@@ -457,7 +504,7 @@ def hollow(mesh, thickness, *, grid=256, min_wall_cells=2.0, thin_wall="refuse",
     }
     if check:
         t0 = time.perf_counter()
-        report.update(_checks(result, inner, surf, h, sample_points, seed))
+        report.update(_check(result, inner, surf, h, sample_points, seed))
         timings["checks"] = time.perf_counter() - t0
     timings["total_hollow"] = sum(v for k, v in timings.items() if k != "checks")
     report["timings_s"] = timings
@@ -553,7 +600,43 @@ def _illinois(f, pa, pb, fa, fb, *, tol, max_iter=40):
     return np.clip(s, 1e-3, 1 - 1e-3)
 
 
-def _checks(result, inner, surf, h, n_samples, seed):
+def check_hollow(result: HollowResult, surface: WallSurface, *, sample_points=20000, seed=0) -> dict:
+    """The checks ``hollow(check=True)`` runs, on a result made with ``check=False``.
+
+    Parameters
+    ----------
+    result : HollowResult
+        From :func:`hollow` (its report gives the cell size).
+    surface : WallSurface
+        The outer surface and wall field it was hollowed with (:func:`wall_surface`).
+    sample_points : int
+        Random points on the inner surface at which the achieved wall is measured.
+    seed : int
+        Seed of those samples.
+
+    Returns
+    -------
+    dict
+        What ``hollow`` adds to its report: ``watertight``, ``winding_consistent``, ``inner_watertight``,
+        ``degenerate_faces``, ``self_intersections`` (and the first face pairs), ``inner_volume_mm3``, and
+        with an inner surface ``min_wall_mm``, ``min_wall_cells``, ``shells_touch`` and ``wall_error``
+        (signed mean, median, p95, max of |achieved - asked| wall, mm and cells).
+
+    Examples
+    --------
+    >>> import trimesh
+    >>> box = trimesh.creation.box(extents=(20.0, 20.0, 20.0))
+    >>> res = hollow(box, 2.0, grid=48, check=False)
+    >>> rep = check_hollow(res, wall_surface(box, 2.0))
+    >>> rep["watertight"], rep["self_intersections"], rep["wall_error"]["max_cells"] < 0.5
+    (True, 0, True)
+    """
+    return _check(result.mesh, result.inner, surface, result.report["cell_mm"], sample_points, seed)
+
+
+def _check(result, inner, surf, h, n_samples, seed):
+    """The output checks: takes the closed result mesh, the inner mesh, the :class:`WallSurface`, the cell
+    h (mm), the number of wall samples and their seed; returns the report entries (see :func:`check_hollow`)."""
     import igl.predicates
 
     V = np.ascontiguousarray(result.vertices)
