@@ -130,7 +130,14 @@ class WallSurface:
         return tuple(np.concatenate([p[k] for p in parts]) for k in range(3))
 
     def distance(self, points):
-        """Signed distance (negative inside), closest face and closest point, mm, for (N, 3) points."""
+        """Signed distance (negative inside), closest face and closest point, mm, for (N, 3) points.
+
+        Returns
+        -------
+        d_mm : (N,) float, mm
+        face : (N,) int64
+        closest_mm : (N, 3) float, mm
+        """
         points = np.ascontiguousarray(points, dtype=float)
         self.n_queries += len(points)
         if len(points) == 0:
@@ -152,7 +159,8 @@ class WallSurface:
         return sign * np.sqrt(sq), i, c
 
     def inside_distance(self, points):
-        """Signed distance of points known to lie inside (so d = -|d|), without the sign test."""
+        """Signed distance of points known to lie inside (so d = -|d|), without the sign test; as
+        :meth:`distance`."""
         points = np.ascontiguousarray(points, dtype=float)
         self.n_queries += len(points)
         if len(points) == 0:
@@ -161,18 +169,18 @@ class WallSurface:
         return -np.sqrt(sq), i, c
 
     def shifted_inside(self, points):
-        """d_s at points known to lie inside, mm."""
+        """d_s, (N,) float, mm, at (N, 3) points known to lie inside."""
         d, i, c = self.inside_distance(points)
         return d + self.thickness_at(i, c)
 
     def thickness_at(self, faces, closest):
-        """t(q) interpolated barycentrically on the closest faces, mm."""
+        """t(q), (N,) float, mm, interpolated barycentrically at points ``closest`` (N, 3) on ``faces`` (N,)."""
         tri = self.V[self.F[faces]]
         bary = _barycentric(closest, tri[:, 0], tri[:, 1], tri[:, 2])
         return np.einsum("ij,ij->i", bary, self.t[self.F[faces]])
 
     def shifted(self, points):
-        """(d, d_s) at points, mm."""
+        """(d, d_s), each (N,) float, mm, at (N, 3) points."""
         d, i, c = self.distance(points)
         return d, d + self.thickness_at(i, c)
 
@@ -291,6 +299,39 @@ def _vertex_thickness(mesh, thickness):
     return t
 
 
+@dataclass(frozen=True)
+class _Grid:
+    """The regular grid over the mesh's bounding box: node (i, j, k) sits at ``lo_mm + (i, j, k) * cell_mm``."""
+
+    grid: int  # nodes along the longest side
+    lo_mm: np.ndarray  # (3,) float, mm: the box's low corner, node (0, 0, 0)
+    cell_mm: float  # h, mm
+    dims: np.ndarray  # (3,) int64: nodes per axis
+    longest_mm: float  # the box's longest side, mm: cell_mm = longest_mm / (grid - 1)
+
+
+@dataclass(frozen=True)
+class _Band:
+    """The band of nodes where d_s may change sign, and the coarse blocks decided on the way there."""
+
+    node_ids: np.ndarray  # (K,) int64: linear grid ids (``_lin``) of the nodes tested one by one
+    node_ds: np.ndarray  # (K,) float, mm: exact d_s at the kept nodes, NaN at the decided ones
+    node_state: np.ndarray  # (K,) int8: _KEPT, _NEG or _POS
+    levels: list  # per coarse level: (block edge b, dense int8 state array over the blocks)
+
+
+@dataclass(frozen=True)
+class _Cells:
+    """The grid cells whose corners change sign of d_s, over the nodes they use."""
+
+    node_ids: np.ndarray  # (U,) int64: linear grid ids of the nodes used, ascending
+    points_mm: np.ndarray  # (U, 3) float, mm: their positions
+    values: np.ndarray  # (U,) float, mm: d_s there, exact or a placeholder (+-h) of the known sign
+    exact: np.ndarray  # (U,) bool: the value is the exact d_s
+    corners: np.ndarray  # (C, 8) int64: each cell's corners (igl's cube order) as indices into the nodes
+    band_nodes: int  # nodes tested one by one (the band), for the report
+
+
 def hollow(mesh, thickness, *, grid=256, min_wall_cells=2.0, thin_wall="refuse", check=True,
            root_tol_cells=1e-2, sample_points=20000, seed=0) -> HollowResult:
     """Hollow a closed mesh with a uniform or per-vertex wall thickness.
@@ -335,41 +376,102 @@ def hollow(mesh, thickness, *, grid=256, min_wall_cells=2.0, thin_wall="refuse",
         raise ValueError(f"thin_wall must be 'refuse' or 'warn', got {thin_wall!r}")
     timings = {}
     t0 = time.perf_counter()
+    surf, g = _setup(mesh, thickness, grid=grid)
+    thin_report = _thin_walls(surf, g, min_wall_cells=min_wall_cells, thin_wall=thin_wall)
+    timings["setup"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    band = _band(surf, g)
+    timings["band"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    cells = _sign_change_cells(band, g)
+    timings["cells"] = time.perf_counter() - t0
+    if len(cells.corners) == 0:
+        raise HollowError(f"no room for a hollow: the walls ({surf.t.min():.3g}-{surf.t.max():.3g} mm) fill the "
+                          f"whole part at grid {grid}; thin the field or raise --grid")
+
+    t0 = time.perf_counter()
+    _, faces, e2v = igl.marching_cubes(cells.values, np.ascontiguousarray(cells.points_mm),
+                                       np.ascontiguousarray(cells.corners), 0.0)
+    timings["marching_cubes"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    verts = _edge_roots(surf, g, cells, e2v, tol_cells=root_tol_cells)
+    timings["roots"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    result, inner, volumes = _assemble(surf, verts, faces)
+    timings["assemble"] = time.perf_counter() - t0
+
+    report = _report(surf, g, cells, inner, volumes, thin_report)
+    if check:
+        t0 = time.perf_counter()
+        report.update(_check(result, inner, surf, g.cell_mm, sample_points, seed))
+        timings["checks"] = time.perf_counter() - t0
+    timings["total_hollow"] = sum(v for k, v in timings.items() if k != "checks")
+    report["timings_s"] = timings
+    return HollowResult(mesh=result, inner=inner, report=report)
+
+
+def _setup(mesh, thickness, *, grid):
+    """Check the mesh and the wall field, build the queries and lay out the grid.
+
+    Takes the closed mesh (mm), the wall (a number or (V,), mm) and the grid (nodes along the longest side);
+    returns the :class:`WallSurface` and the :class:`_Grid` (cell h = longest side / (grid - 1), mm).
+    Raises HollowError for an open mesh, a bad field or too coarse a grid.
+    """
     if not mesh.is_watertight or not mesh.is_winding_consistent:
         raise HollowError("the mesh is not closed and consistently oriented; load it with "
                           "design.meshio.load_mesh (or `--repair`) first")
-    t_vert = _vertex_thickness(mesh, thickness)
-    surf = WallSurface(mesh.vertices, mesh.faces, t_vert)
+    surf = WallSurface(mesh.vertices, mesh.faces, _vertex_thickness(mesh, thickness))
     lo_corner = surf.V.min(axis=0)
     extent = surf.V.max(axis=0) - lo_corner
     if grid < 8:
         raise HollowError(f"grid must be >= 8 nodes, got {grid}")
     h = float(extent.max()) / (grid - 1)
     dims = np.ceil(extent / h).astype(np.int64) + 1
-    t_min, t_max = float(t_vert.min()), float(t_vert.max())
-    thin = t_vert < min_wall_cells * h
+    return surf, _Grid(grid=int(grid), lo_mm=lo_corner, cell_mm=h, dims=dims, longest_mm=float(extent.max()))
+
+
+def _thin_walls(surf, g, *, min_wall_cells, thin_wall):
+    """The vertices whose wall (mm) is under ``min_wall_cells`` cells: refused (HollowError) or warned of.
+
+    Returns the report's ``thin_wall`` dict: resolvable wall (mm), count, the first ten vertex ids, and the
+    warning when there is one.
+    """
+    h, t_min = g.cell_mm, float(surf.t.min())
+    thin = surf.t < min_wall_cells * h
     thin_report = {"resolvable_wall_mm": min_wall_cells * h, "thin_vertices": int(thin.sum()),
                    "thin_vertex_ids": np.flatnonzero(thin)[:10].tolist()}
     if thin.any():
         msg = (f"{int(thin.sum())} vertices ask for walls under {min_wall_cells:g} grid cells "
-               f"({min_wall_cells * h:.3f} mm at grid {grid}; thinnest {t_min:.3f} mm, e.g. vertices "
+               f"({min_wall_cells * h:.3f} mm at grid {g.grid}; thinnest {t_min:.3f} mm, e.g. vertices "
                f"{thin_report['thin_vertex_ids'][:5]}): raise --grid to at least "
-               f"{int(np.ceil(min_wall_cells * extent.max() / t_min)) + 1} or thicken the field")
+               f"{int(np.ceil(min_wall_cells * g.longest_mm / t_min)) + 1} or thicken the field")
         if thin_wall == "refuse":
             raise HollowError(msg)
         log.warning(msg)
         thin_report["warning"] = msg
-    timings["setup"] = time.perf_counter() - t0
+    return thin_report
 
-    # 1. coarse-to-fine band ---------------------------------------------------------------------
-    t0 = time.perf_counter()
+
+def _band(surf, g):
+    """Stage 1, the coarse-to-fine band: find the grid nodes where d_s may change sign.
+
+    Blocks of 16, 4 and 2 nodes, then single nodes, are tested with the exact d at their centre; a
+    block whose [d - r, d + r] (r its half-diagonal, mm) is clear of the band [-t_max - delta, -t_min +
+    delta] (delta half a cell diagonal; near the wall the local thickness range) is decided for all its
+    nodes, the rest are refined.  Takes the :class:`WallSurface` and the :class:`_Grid`; returns the
+    :class:`_Band` (the single nodes tested, with exact d_s in mm where kept, and the decided levels).
+    """
+    lo_corner, h, dims = g.lo_mm, g.cell_mm, g.dims
+    t_min, t_max = float(surf.t.min()), float(surf.t.max())
     delta = 0.5 * _SQRT3 * h
     band_lo, band_hi = -t_max - delta, -t_min + delta
-    sizes = [b for b in (16, 4, 2) if b < grid // 2] + [1]
+    sizes = [b for b in (16, 4, 2) if b < g.grid // 2] + [1]
     states = []  # per level: (block size, dense int8 state array)
-    node_ids = node_ds = node_state = None
     parent_r = np.inf
-    n_nodes = int(np.prod(dims))
     cand = None  # integer block coordinates at the current level
     parent_val = None
     local_t = _local_thickness_range(surf, lo_corner, h, t_max, delta) if t_max > t_min else None
@@ -402,11 +504,7 @@ def hollow(mesh, thickness, *, grid=256, min_wall_cells=2.0, thin_wall="refuse",
             core_n = state == _KEPT
             ds = np.full(len(cand), np.nan)
             ds[core_n] = d[core_n] + surf.thickness_at(face[core_n], close[core_n])
-        if b == 1:
-            node_ids = _lin(cand, dims)
-            node_ds = ds
-            node_state = state
-            break
+            return _Band(node_ids=_lin(cand, dims), node_ds=ds, node_state=state, levels=states)
         dense = np.zeros(tuple(nb), np.int8)
         dense[tuple(cand.T)] = state
         states.append((b, dense))
@@ -419,69 +517,89 @@ def hollow(mesh, thickness, *, grid=256, min_wall_cells=2.0, thin_wall="refuse",
         inside = np.all(child * sizes[li + 1] < dims, axis=1)
         cand, parent_val = child[inside], parent_val[inside]
         parent_r = r
-    timings["band"] = time.perf_counter() - t0
+    raise AssertionError("unreachable: the last level has single nodes")
 
-    # 2. sign-change cells and sparse marching cubes --------------------------------------------
-    t0 = time.perf_counter()
-    order = np.argsort(node_ids)
-    node_ids, node_ds, node_state = node_ids[order], node_ds[order], node_state[order]
+
+#: igl's cube corner order, as offsets of a cell's lowest corner
+_CORNER_OFFSETS = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
+                            [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], np.int64)
+
+
+def _sign_change_cells(band, g):
+    """Stage 2: the grid cells with a sign change of d_s, and the values at their corners.
+
+    Every sign-change cell has a kept band node among its corners, so only the cells around those are
+    looked at.  Takes the :class:`_Band` and the :class:`_Grid`; returns the :class:`_Cells` (possibly with
+    no cells: then there is no room for a hollow).
+    """
+    dims, h = g.dims, g.cell_mm
+    n_nodes = int(np.prod(dims))
+    order = np.argsort(band.node_ids)
+    node_ids, node_ds, node_state = band.node_ids[order], band.node_ds[order], band.node_state[order]
     core = node_state == _KEPT  # finite d within the band: every sign-change cell has such a corner
     core_xyz = _unlin(node_ids[core], dims)
-    corner_off = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
-                           [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], np.int64)
     # cells are named by their lowest corner; dense marks instead of sorting (a byte per grid node)
     mark = np.zeros(n_nodes, bool)
-    for off in corner_off:
+    for off in _CORNER_OFFSETS:
         c = core_xyz - off
         ok = np.all((c >= 0) & (c < dims - 1), axis=1)
         mark[_lin(c[ok], dims)] = True
     cells = np.flatnonzero(mark)
-    corners = cells[:, None] + _lin(corner_off, dims)[None, :]
+    corners = cells[:, None] + _lin(_CORNER_OFFSETS, dims)[None, :]
     mark[:] = False
     mark[corners.ravel()] = True
     uniq = np.flatnonzero(mark)
     del mark
     inv = np.searchsorted(uniq, corners)
-    val = _node_values(uniq, node_ids, node_ds, node_state, states, dims, h)
+    val = _node_values(uniq, node_ids, node_ds, node_state, band.levels, dims, h)
     sgn = val < 0
     mixed = sgn[inv].any(axis=1) & ~sgn[inv].all(axis=1)
     inv = inv[mixed]
     keep_node = np.zeros(len(uniq), bool)
     keep_node[inv.ravel()] = True
     used = np.flatnonzero(keep_node)
-    inv2 = (np.cumsum(keep_node) - 1)[inv]
-    gv = lo_corner + _unlin(uniq[used], dims) * h
-    s_used = val[used]
-    timings["cells"] = time.perf_counter() - t0
-    if len(inv2) == 0:
-        raise HollowError(f"no room for a hollow: the walls ({t_min:.3g}-{t_max:.3g} mm) fill the whole part "
-                          f"at grid {grid}; thin the field or raise --grid")
-    t0 = time.perf_counter()
-    _, f_mc, e2v = igl.marching_cubes(s_used, np.ascontiguousarray(gv), np.ascontiguousarray(inv2), 0.0)
-    timings["marching_cubes"] = time.perf_counter() - t0
+    ids = uniq[used]
+    return _Cells(node_ids=ids, points_mm=g.lo_mm + _unlin(ids, dims) * h, values=val[used],
+                  exact=_exact_mask(ids, node_ids, node_state), corners=(np.cumsum(keep_node) - 1)[inv],
+                  band_nodes=int(len(node_ids)))
 
-    # 3. exact crossing on each vertex's own grid edge ------------------------------------------
-    t0 = time.perf_counter()
+
+def _edge_roots(surf, g, cells, e2v, *, tol_cells):
+    """Stage 3: each inner-surface vertex at the exact crossing of d_s on its own grid edge.
+
+    Takes the :class:`WallSurface`, the :class:`_Grid`, the :class:`_Cells` and marching cubes' edge map
+    (edge key lo | hi << 32 over the cells' nodes -> output vertex); returns the (N, 3) float vertices, mm,
+    found by Illinois false position to ``tol_cells`` cells and kept a thousandth of an edge off the nodes.
+    """
+    gv, s_used = cells.points_mm, cells.values
     keys = np.fromiter(e2v.keys(), dtype=np.int64, count=len(e2v))
     vidx = np.fromiter(e2v.values(), dtype=np.int64, count=len(e2v))
-    ea, eb = keys & 0xFFFFFFFF, keys >> 32
+    ea, eb = keys & 0xFFFFFFFF, keys >> 32  # igl packs an edge's two node indices into one int64 key
     pa, pb = gv[ea], gv[eb]
     fa, fb = s_used[ea].copy(), s_used[eb].copy()
-    need = ~_exact_mask(uniq[used], node_ids, node_state)
+    need = ~cells.exact
     # with walls over a cell, every point of a crossing edge lies inside the mesh: no sign test needed
-    f_edge = surf.shifted_inside if t_min > 1.01 * h else (lambda p: surf.shifted(p)[1])
+    if float(surf.t.min()) > 1.01 * g.cell_mm:
+        f_edge = surf.shifted_inside
+    else:
+        def f_edge(p):
+            return surf.shifted(p)[1]
     for ends, f in ((ea, fa), (eb, fb)):
         miss = need[ends]
         if miss.any():
             f[miss] = f_edge(gv[ends[miss]])
-    s = _illinois(f_edge, pa, pb, fa, fb, tol=root_tol_cells)
+    s = _illinois(f_edge, pa, pb, fa, fb, tol=tol_cells)
     verts = np.empty((len(vidx), 3))
     verts[vidx] = pa + s[:, None] * (pb - pa)
-    faces = f_mc
-    timings["roots"] = time.perf_counter() - t0
+    return verts
 
-    # 4. assemble --------------------------------------------------------------------------------
-    t0 = time.perf_counter()
+
+def _assemble(surf, verts, faces):
+    """Stage 4: the inner shell oriented to face the void, joined to the outer surface in one mesh.
+
+    Takes the :class:`WallSurface` and the inner vertices (N, 3) mm and faces (M, 3) from marching cubes;
+    returns (the closed result mesh, the inner mesh, (outer volume, inner volume) in mm^3, inner negative).
+    """
     vol_inner = _volume(verts, faces)
     if vol_inner > 0:  # face the void: the inner shell bounds material from inside
         faces, vol_inner = faces[:, ::-1], -vol_inner
@@ -489,26 +607,23 @@ def hollow(mesh, thickness, *, grid=256, min_wall_cells=2.0, thin_wall="refuse",
     out_v = np.vstack([surf.V, verts])
     out_f = np.vstack([surf.F, faces + len(surf.V)])
     result = trimesh.Trimesh(out_v, out_f, process=False)
-    vol_outer = _volume(surf.V, surf.F)
-    timings["assemble"] = time.perf_counter() - t0
+    return result, inner, (_volume(surf.V, surf.F), vol_inner)
 
-    report = {
-        "grid": int(grid), "cell_mm": h, "grid_dims": dims.tolist(),
-        "thickness_mm": {"min": t_min, "max": t_max},
-        "distance_queries": int(surf.n_queries), "band_nodes": int(len(node_ids)),
-        "sign_change_cells": int(len(inv2)),
+
+def _report(surf, g, cells, inner, volumes, thin_report):
+    """The report's grid, size and volume figures (JSON-ready; mm, mm^3) before the checks."""
+    vol_outer, vol_inner = volumes
+    faces = inner.faces
+    return {
+        "grid": g.grid, "cell_mm": g.cell_mm, "grid_dims": g.dims.tolist(),
+        "thickness_mm": {"min": float(surf.t.min()), "max": float(surf.t.max())},
+        "distance_queries": int(surf.n_queries), "band_nodes": cells.band_nodes,
+        "sign_change_cells": int(len(cells.corners)),
         "outer_faces": int(len(surf.F)), "inner_faces": int(len(faces)),
-        "inner_components": int(igl.facet_components(np.ascontiguousarray(inner.faces, dtype=np.int64))[0]) if len(faces) else 0,
+        "inner_components": int(igl.facet_components(np.ascontiguousarray(faces, dtype=np.int64))[0]) if len(faces) else 0,
         "volume_outer_mm3": vol_outer, "volume_material_mm3": vol_outer + vol_inner,
         "thin_wall": thin_report,
     }
-    if check:
-        t0 = time.perf_counter()
-        report.update(_check(result, inner, surf, h, sample_points, seed))
-        timings["checks"] = time.perf_counter() - t0
-    timings["total_hollow"] = sum(v for k, v in timings.items() if k != "checks")
-    report["timings_s"] = timings
-    return HollowResult(mesh=result, inner=inner, report=report)
 
 
 def _volume(V, F):
