@@ -23,6 +23,7 @@ from confkit import Strict
 from recordkit import utc_now
 from vision.errors import BoardNotFoundError, CalibrationError, CalibrationQualityError, VisionError
 from vision.image import to_gray
+from vision.measure import measure_photo
 
 log = logging.getLogger(__name__)
 
@@ -321,8 +322,6 @@ def calibrate(images, *, board: BoardSpec | None = None, plane_image=None, refer
 
 def with_reference(cal: Calibration, image: np.ndarray, *, clamp: str = "left") -> Calibration:
     """The calibration plus the clamp point and clamped direction measured on a photo of the straight tube."""
-    from vision.measure import measure_photo
-
     try:
         m = measure_photo(image, calibration=replace(cal, reference=None), clamp=clamp)
     except VisionError as exc:

@@ -25,8 +25,9 @@ fitted centerline, which is what M = phi / s means and what an arc assumption on
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass, field
-from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -180,6 +181,30 @@ class Measurement:
 
 
 
+class PlaneMapping(Protocol):
+    """What measure_photo needs of a calibration: :class:`vision.calibration.Calibration` is one.
+
+    Attributes
+    ----------
+    image_size : (int, int)
+        (width, height) px of the photos it applies to.
+    mm_per_px : float, mm/px
+        Nominal scale (at the image center).
+    reference : dict or None
+        ``clamp_point_mm`` [X, Y] and ``direction_rad`` in the plane frame, from a photo of the straight tube.
+    """
+
+    image_size: tuple
+    mm_per_px: float
+    reference: dict | None
+
+    def to_plane(self, points_px) -> np.ndarray:
+        """(..., 2) [row, col] px -> (..., 2) [X, Y] mm."""
+
+    def to_image(self, points_mm) -> np.ndarray:
+        """(..., 2) [X, Y] mm -> (..., 2) [row, col] px."""
+
+
 class _Scale:
     """Pixel -> plane mapping for a plain scale: x = col * s, y = row * s (mm)."""
 
@@ -199,12 +224,25 @@ class _Scale:
 
 
 def _mapper(shape, mm_per_px, calibration):
-    """The pixel -> plane mapping: the calibration's (checked against the photo's size) or a plain scale."""
-    h, w = shape[:2]
-    if isinstance(calibration, (str, Path)):
-        from vision.calibration import load_calibration
+    """The pixel -> plane mapping: the calibration's (checked against the photo's size) or a plain scale.
 
-        calibration = load_calibration(calibration)
+    Parameters
+    ----------
+    shape : tuple
+        The photo's shape, (H, W[, C]).
+    mm_per_px : float, mm/px, or None
+    calibration : PlaneMapping or None
+        Takes precedence over ``mm_per_px``.
+
+    Returns
+    -------
+    PlaneMapping
+        ``to_plane`` [row, col] px -> [X, Y] mm, ``to_image`` back, ``mm_per_px``, ``reference``.
+    """
+    h, w = shape[:2]
+    if isinstance(calibration, (str, bytes, os.PathLike)):
+        raise TypeError(f"calibration must be a Calibration, not the path {calibration!r}: read it with "
+                        "vision.calibration.load_calibration (files are read by the caller)")
     if calibration is not None:
         size = tuple(calibration.image_size)
         if size != (w, h):
@@ -549,7 +587,8 @@ def _core_and_ring(band: Band):
     return core, ring
 
 
-def measure_photo(image: np.ndarray, *, mm_per_px: float | None = None, calibration=None, clamp: str = "left",
+def measure_photo(image: np.ndarray, *, mm_per_px: float | None = None, calibration: PlaneMapping | None = None,
+                  clamp: str = "left",
                   max_degree: int = 8, background: np.ndarray | None = None,
                   diameter_mm: float | None = None,
                   diameter_tolerance: float | None = DIAMETER_TOLERANCE,
@@ -564,10 +603,10 @@ def measure_photo(image: np.ndarray, *, mm_per_px: float | None = None, calibrat
     image : (H, W) or (H, W, 3) RGB or (H, W, 4) RGBA; uint8, uint16 or float in [0, 1]
     mm_per_px : float, mm/px, optional
         Plain scale for an undistorted, fronto-parallel view (the simulated camera's photos carry it).
-    calibration : vision.calibration.Calibration or path, optional
+    calibration : vision.calibration.Calibration (a PlaneMapping), optional
         Lens undistortion and the image-to-plane mapping (and optionally the clamp line and clamped
-        direction from a reference photo), or the path of a calibration file.  Takes precedence over
-        ``mm_per_px``.
+        direction from a reference photo).  Takes precedence over ``mm_per_px``.  A file is read by the
+        caller (:func:`vision.calibration.load_calibration`): a path is refused (TypeError).
     clamp : {"left", "right", "top", "bottom"}
         Side of the image the clamp is on.
     max_degree : int

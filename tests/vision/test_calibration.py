@@ -79,12 +79,15 @@ def test_save_and_load(tmp_path, calibration):
     assert json.loads(path.read_text())["reprojection_error_px"] == pytest.approx(calibration.reprojection_error_px)
 
 
-def test_measure_takes_a_calibration_path(tmp_path, rig_camera, calibration):
+def test_measure_takes_a_loaded_calibration_file_not_its_path(tmp_path, rig_camera, calibration):
+    # files are read at the edge (the CLI, the campaign): measure_photo takes the loaded calibration
     path = tmp_path / "cal.json"
     save_calibration(calibration, path)
     tube = rig_camera[4]
-    assert measure_photo(tube, calibration=path).phi_rad == pytest.approx(
+    assert measure_photo(tube, calibration=load_calibration(path)).phi_rad == pytest.approx(
         measure_photo(tube, calibration=calibration).phi_rad, abs=1e-9)
+    with pytest.raises(TypeError, match="load_calibration"):
+        measure_photo(tube, calibration=path)
 
 
 def test_bad_calibration_files(tmp_path):
