@@ -81,6 +81,77 @@ POINT_SIGMA_FLOOR_PX = 0.15
 #: The reference photo's clamped direction, measured on the whole straight tube, is good to about this (rad).
 REFERENCE_SIGMA_RAD = float(np.deg2rad(0.05))
 
+# The stages' own tolerances.  Lengths given in tube radii (``half``) scale with the tube's size in the photo;
+# the px terms keep a small tube's figures above the blur.
+
+#: A normal distribution's standard deviation per median absolute deviation: robust spreads are MAD * this.
+MAD_TO_SIGMA = 1.4826
+#: After the flat field the backdrop reads 1 nearly everywhere; an edge whose outside level is further than
+#: this from the smooth backdrop has another object beside it (platform, jaws, ruler) whose blur biases it.
+BACKDROP_LEVEL_TOLERANCE = 0.1
+#: The smooth backdrop is a quadratic in (row, col), six coefficients: fewer clean levels than twice that
+#: cannot tell the backdrop from an object, and every level is kept.
+MIN_BACKDROP_LEVELS = 12
+#: Fewer stations than this showing both edges is no silhouette to fit a rod to.
+MIN_TWO_EDGE_STATIONS = 10
+#: Robust sigmas of the width beyond which a station's two edges are not both the silhouette (beside
+#: :data:`WIDTH_TOLERANCE_PX`, the floor for a very clean photo).
+WIDTH_OUTLIER_SIGMAS = 4.0
+#: Stations whose running-median width places a one-edge station's midpoint: long enough to pass over a
+#: few stations caught on something, short enough to follow a designed part's changing width.
+LOCAL_WIDTH_STATIONS = 15
+#: Stations keep this far inside each end face (px): a profile across the tube right at a face sees the face.
+STATION_MARGIN_PX = 4.0
+#: Stations along the tube, about one per px between these bounds: fewer leave a short tube's fit
+#: unconstrained, more only cost time on a large photo.
+MIN_STATIONS, MAX_STATIONS = 20, 1500
+#: Residuals beyond this (px) count less in the rod fit (its Huber scale): clean edges scatter 0.02-0.1 px.
+HUBER_PX = 0.3
+#: A midpoint further than this many robust sigmas of the residuals (or twice the Huber scale) from the
+#: first fit is a stray (an edge caught on the platform or a speck) and is dropped before the refit ...
+STRAY_SIGMAS = 6.0
+#: ... unless more than this fraction would go: then the fit, not the points, is what is off.
+MAX_STRAY_FRACTION = 0.5
+#: Segment points spaced finer than this fraction of the tube radius (and at least 1 px) add nothing.
+PATH_SPACING_RADII = 0.25
+#: The band's smoothing window, in tube radii: irons out the mask's pixel steps, keeps the bend.
+PATH_WINDOW_RADII = 0.5
+#: An object shorter than this many diameters (its length along the band) is a block, not a tube.
+MIN_TUBE_ASPECT = 3.0
+#: The band's path may bend into a corner of a flat end within this many radii of it: left out.
+END_TRIM_RADII = 0.5
+#: The end tangents are taken over this many radii of the path: long enough to average the edges' noise,
+#: short enough to be the tangent of a bent tube.
+END_TANGENT_RADII = 1.5
+#: A face step is looked for from this many radii (plus :data:`FACE_BACK_PX`) back inside the band.
+FACE_BACK_RADII = 0.5
+FACE_BACK_PX = 4.0
+#: The tip face is looked for this many radii (plus :data:`TIP_AHEAD_PX`) beyond the band's end; a tip merged
+#: with a platform of its colour may end the band a few radii short of the face, so further then.
+TIP_AHEAD_RADII = 4.0
+TIP_AHEAD_MERGED_RADII = 6.0
+TIP_AHEAD_PX = 12.0
+#: Runs of clean profiles the tip face needs on each side of its step.
+TIP_CLEAN_WINDOWS = 2
+#: Between the faces means at least this many radii inside each of them.
+INSIDE_FACE_RADII = 0.25
+#: When the colour step and the jaws' edge disagree by more than this many radii (and
+#: :data:`FACE_DISAGREE_PX`), the jaws' edge nearer the tip is where the tube leaves them.
+FACE_DISAGREE_RADII = 0.25
+FACE_DISAGREE_PX = 3.0
+#: A colour step further than one radius beyond the start of a band that merged with jaws of its own colour
+#: is the jaws' back, not the clamp face.
+MERGED_STEP_RADII = 1.0
+#: The tube's own colour is sampled across this fraction of its radius on each side of the centerline (inside
+#: the silhouette's blur), in this many samples ...
+CORE_SPAN_RADII, CORE_SAMPLES = 0.4, 5
+#: ... and the backdrop beside it between these radii from the centerline, on both sides (outside the blur,
+#: close enough to see the same print and light).
+RING_RADII, RING_SAMPLES = (1.4, 2.4), 6
+#: The tube's colour and its backdrop's are sampled over the middle of the band: its first and last tenth
+#: hold the jaws and the platform.
+CORE_END_FRACTION = 10
+
 
 @dataclass(frozen=True)
 class Measurement:
@@ -276,10 +347,13 @@ def _normals(points):
     return np.column_stack([-t[:, 1], t[:, 0]])
 
 
-def _stations(curve_px, margin_px=4.0):
-    """Evenly spaced stations (about one per px) along a face-to-face curve, ``margin_px`` inside each face."""
+def _stations(curve_px, margin_px=STATION_MARGIN_PX):
+    """Evenly spaced stations (about one per px) along a face-to-face curve, ``margin_px`` inside each face.
+
+    ``curve_px`` : (M, 2) float, px, [row, col] from face to face; returns (K, 2) float, px.
+    """
     sc = _polyline_stations(curve_px)
-    n = int(np.clip((sc[-1] - 2 * margin_px) / 1.0, 20, 1500))
+    n = int(np.clip((sc[-1] - 2 * margin_px) / 1.0, MIN_STATIONS, MAX_STATIONS))
     return _resample(curve_px, sc, np.linspace(margin_px, sc[-1] - margin_px, n))
 
 
@@ -292,7 +366,7 @@ def _background_outliers(points, levels, tol):
     """
     ok = np.isfinite(levels) & np.all(np.isfinite(points), axis=1)
     bad = ~ok
-    if ok.sum() < 12:
+    if ok.sum() < MIN_BACKDROP_LEVELS:
         return bad
     scale = max(float(np.ptp(points[ok])), 1.0)
     r, c = (points[:, 0] - points[ok, 0].mean()) / scale, (points[:, 1] - points[ok, 1].mean()) / scale
@@ -302,7 +376,7 @@ def _background_outliers(points, levels, tol):
         coef, *_ = np.linalg.lstsq(a[use], levels[use], rcond=None)
         dev = np.abs(levels - a @ coef)
         use = ok & (dev <= tol)
-        if use.sum() < 12:
+        if use.sum() < MIN_BACKDROP_LEVELS:
             break
     return bad | ~(dev <= tol)
 
@@ -338,17 +412,18 @@ def _edges_on(sampler, stations_px, *, half_width, on_model=False):
     normals = _normals(stations_px)
     plus, minus, contrast, out_p, out_m = normal_edges(sampler, stations_px, normals, half_width_px=half_width)
     both = np.concatenate([plus, minus])
-    flag = _background_outliers(np.where(np.isfinite(both), both, 0), np.concatenate([out_p, out_m]), 0.1)
+    flag = _background_outliers(np.where(np.isfinite(both), both, 0), np.concatenate([out_p, out_m]),
+                                BACKDROP_LEVEL_TOLERANCE)
     ok_p = np.all(np.isfinite(plus), axis=1) & ~flag[: len(plus)]
     ok_m = np.all(np.isfinite(minus), axis=1) & ~flag[len(plus):]
     width = np.linalg.norm(plus - minus, axis=1)
     two = ok_p & ok_m & (contrast >= MIN_EDGE_CONTRAST)
-    if two.sum() < 10:
+    if two.sum() < MIN_TWO_EDGE_STATIONS:
         raise FitError("the tube's silhouette edges were not found along its length; check focus and lighting, "
                        "and that the backdrop contrasts with the tube")
     med = float(np.median(width[two]))
-    mad = 1.4826 * float(np.median(np.abs(width[two] - med)))
-    off = two & (np.abs(width - med) > max(WIDTH_TOLERANCE_PX, 4.0 * mad))
+    mad = MAD_TO_SIGMA * float(np.median(np.abs(width[two] - med)))
+    off = two & (np.abs(width - med) > max(WIDTH_TOLERANCE_PX, WIDTH_OUTLIER_SIGMAS * mad))
     if on_model:
         dev_p = np.abs(np.sum((plus - stations_px) * normals, axis=1) - 0.5 * med)
         dev_m = np.abs(np.sum((stations_px - minus) * normals, axis=1) - 0.5 * med)
@@ -361,7 +436,7 @@ def _edges_on(sampler, stations_px, *, half_width, on_model=False):
     # where only one side is clean (the platform right under the tip at small angles, the jaws, a line), the
     # centerline lies half the local width inside that edge: the width from the nearest two-edge stations
     idx = np.flatnonzero(two)
-    local_w = np.interp(np.arange(len(width)), idx, _running_median(width[idx], 15))
+    local_w = np.interp(np.arange(len(width)), idx, _running_median(width[idx], LOCAL_WIDTH_STATIONS))
     one_p = ok_p & ~ok_m
     one_m = ok_m & ~ok_p
     mid = np.full_like(plus, np.nan)
@@ -412,7 +487,7 @@ def _find_clamp_face(sampler, band: Band, core, t_clamp, half, clamp):
     """
     path = core[::-1]
     found = {}
-    step = step_face(sampler, path, radius_px=half, back_px=0.5 * half + 4.0)
+    step = step_face(sampler, path, radius_px=half, back_px=FACE_BACK_RADII * half + FACE_BACK_PX)
     edge = fixture_edge_face(sampler, path, radius_px=half)
     for how, face in (("step", step), ("fixture edge", edge)):
         if face is not None and not face.reached_border and is_square(face, t_clamp) \
@@ -420,12 +495,13 @@ def _find_clamp_face(sampler, band: Band, core, t_clamp, half, clamp):
             found[how] = face
     # where the band ran into jaws of its own colour, the face is where its width changed: a colour step
     # further on is the jaws' back, not where the tube leaves them
-    if "step" in found and band.clamp_merged and abs((found["step"].point - band.path_px[0]) @ t_clamp) > half:
+    if "step" in found and band.clamp_merged \
+            and abs((found["step"].point - band.path_px[0]) @ t_clamp) > MERGED_STEP_RADII * half:
         del found["step"]
     if len(found) == 2:
         # t_clamp points into the jaws: > 0 when the jaws' edge is nearer the tip than the step
         ahead = float((found["step"].point - found["fixture edge"].point) @ t_clamp)
-        if ahead > max(0.25 * half, 3.0):
+        if ahead > max(FACE_DISAGREE_RADII * half, FACE_DISAGREE_PX):
             return found["fixture edge"]
         return found["step"]
     if found:
@@ -441,8 +517,9 @@ def _find_clamp_face(sampler, band: Band, core, t_clamp, half, clamp):
 
 def _find_tip_face(sampler, band: Band, core, t_tip, half):
     # a tip merged with a platform of its colour may end the band a few radii short of the face
-    face = step_face(sampler, core, radius_px=half, back_px=0.5 * half + 4.0,
-                     ahead_px=(6.0 if band.tip_merged else 4.0) * half + 12.0, clean_windows=2)
+    face = step_face(sampler, core, radius_px=half, back_px=FACE_BACK_RADII * half + FACE_BACK_PX,
+                     ahead_px=(TIP_AHEAD_MERGED_RADII if band.tip_merged else TIP_AHEAD_RADII) * half + TIP_AHEAD_PX,
+                     clean_windows=TIP_CLEAN_WINDOWS)
     if face is None or face.reached_border:
         if band.ends_at_border[1] or (face is not None and face.reached_border):
             raise TipCutOffError("the tube's tip runs off the image border (no end face in view); frame the whole "
@@ -463,18 +540,19 @@ def _find_tip_face(sampler, band: Band, core, t_tip, half):
 def _ends(sampler, band: Band, mapper, clamp) -> _Ends:
     """Both end faces, the straight runs from the band to them, and the end-tangent priors."""
     half = band.radius_px
-    coarse = smooth_path(band.path_px, spacing_px=max(1.0, half / 4), window_px=half / 2)
+    coarse = smooth_path(band.path_px, spacing_px=max(1.0, PATH_SPACING_RADII * half),
+                         window_px=PATH_WINDOW_RADII * half)
     s = _polyline_stations(coarse)
-    if s[-1] + 2 * half < 3.0 * 2 * half:
+    if s[-1] + 2 * half < MIN_TUBE_ASPECT * 2 * half:
         raise NoTubeError(f"the largest object is about {s[-1] + 2 * half:.0f} px long and {2 * half:.0f} px wide: "
                           "a block, not a tube; is the tube in view?")
     # the path's last stretch may bend into a corner of a flat end; leave it out
-    trim = 0.5 * half
+    trim = END_TRIM_RADII * half
     core = coarse[(s >= trim) & (s <= s[-1] - trim)]
     if len(core) < 4:
         core = coarse
-    t_clamp = end_tangent(core[::-1], 1.5 * half)
-    t_tip = end_tangent(core, 1.5 * half)
+    t_clamp = end_tangent(core[::-1], END_TANGENT_RADII * half)
+    t_tip = end_tangent(core, END_TANGENT_RADII * half)
     tip = _find_tip_face(sampler, band, core, t_tip, half)
     end_line = _face_line_mm(tip, mapper)
     tip_sigma = float(np.hypot(tip.angle_sigma_rad, SQUARE_CUT_SIGMA_RAD))
@@ -497,21 +575,42 @@ def _ends(sampler, band: Band, mapper, clamp) -> _Ends:
     start_angle = (_angle(-start_line[1]), float(np.hypot(face.angle_sigma_rad, JAW_SQUARE_SIGMA_RAD)))
     # the band may run on past the clamp face (the tube visible between pinch jaws): keep the stretch
     # between the faces, a little inside each
-    between = ((core - face.point) @ face.normal < -0.25 * half) & ((core - tip.point) @ tip.normal < -0.25 * half)
+    between = ((core - face.point) @ face.normal < -INSIDE_FACE_RADII * half) \
+        & ((core - tip.point) @ tip.normal < -INSIDE_FACE_RADII * half)
     if between.sum() >= 4 and not between.all():
         core = core[between]
-        t_clamp = end_tangent(core[::-1], 1.5 * half)
-        t_tip = end_tangent(core, 1.5 * half)
+        t_clamp = end_tangent(core[::-1], END_TANGENT_RADII * half)
+        t_tip = end_tangent(core, END_TANGENT_RADII * half)
     p0 = _line_intersection(core[0], -t_clamp, face.point, face.normal)
     p1 = _line_intersection(core[-1], t_tip, tip.point, tip.normal)
     return _Ends(face, tip, p0, p1, core, start_line, end_line, start_angle, end_angle, face.how)
 
 
 def _fit(sampler, ends: _Ends, mapper, *, half, max_degree):
-    """The rod model between the faces: pass 1 on the coarse curve, pass 2 on normals of the fitted model."""
+    """The rod model between the faces: pass 1 on the coarse curve, pass 2 on normals of the fitted model.
+
+    Parameters
+    ----------
+    sampler : vision.edges.ProfileSampler
+        Colour profiles across the tube, flat-fielded.
+    ends : _Ends
+        The face lines and the end-tangent priors.
+    mapper : PlaneMapping
+    half : float, px
+        The tube's radius in the photo.
+    max_degree : int
+        Highest order of the tangent-angle series.
+
+    Returns
+    -------
+    fit : vision.rodfit.RodFit
+        In plane coordinates (mm); its points are the edge midpoints kept.
+    edges : _Edges
+        The second pass's edges at the stations kept, px.
+    """
     curve = np.vstack([ends.p0_px, ends.core_px, ends.p1_px])
     scale = float(mapper.mm_per_px)
-    fs = 0.3 * scale  # residuals beyond ~0.3 px count less (Huber)
+    fs = HUBER_PX * scale
     fit: RodFit | None = None
     sigma = fs  # pass 1: the Huber scale
     per_error = 2.0
@@ -532,14 +631,14 @@ def _fit(sampler, ends: _Ends, mapper, *, half, max_degree):
         fit = fit_rod(mid_mm, s_init=s_init, length_init=length_init, **kw)
         # drop stray midpoints (an edge caught on the platform or a speck) and refit once
         r = np.abs(fit.residuals)
-        good = r <= max(6.0 * 1.4826 * float(np.median(r)), 2 * fs)
-        if not good.all() and good.sum() > 0.5 * len(good):
+        good = r <= max(STRAY_SIGMAS * MAD_TO_SIGMA * float(np.median(r)), 2 * fs)
+        if not good.all() and good.sum() > MAX_STRAY_FRACTION * len(good):
             edges = _Edges(edges.mid[good], edges.plus[good], edges.minus[good], edges.contrast[good],
                            edges.two[good], edges.n_stations)
             mid_mm = mid_mm[good]
             fit = fit_rod(mid_mm, s_init=fit.s_points[good], length_init=fit.length, **kw)
         # the points' own scatter weighs the end tangents against them in the next pass
-        sigma = max(1.4826 * float(np.median(np.abs(fit.residuals))), POINT_SIGMA_FLOOR_PX * scale)
+        sigma = max(MAD_TO_SIGMA * float(np.median(np.abs(fit.residuals))), POINT_SIGMA_FLOOR_PX * scale)
         per_error = correlation_length(fit.residuals[np.argsort(fit.s_points)])
         _, pts_mm, _ = fit.curve()
         curve = mapper.to_image(pts_mm)
@@ -575,14 +674,21 @@ def _check_quality(fit, edges: _Edges, mapper, width_mm):
 
 
 def _core_and_ring(band: Band):
-    """Points in the tube's core (its colour) and on the backdrop beside it (the backdrop's print), px."""
+    """Points in the tube's core (its colour) and on the backdrop beside it (the backdrop's print).
+
+    Returns
+    -------
+    core, ring : (P, 2) float, px, [row, col]
+    """
     path = band.path_px
     n = len(path)
-    part = path[n // 10: max(n // 10 + 2, 9 * n // 10)]
+    k = CORE_END_FRACTION
+    part = path[n // k: max(n // k + 2, (k - 1) * n // k)]
     nrm = _normals(part)
     r = band.radius_px
-    core = (part[:, None, :] + (np.linspace(-0.4, 0.4, 5) * r)[None, :, None] * nrm[:, None, :]).reshape(-1, 2)
-    u = np.concatenate([np.linspace(1.4, 2.4, 6), -np.linspace(1.4, 2.4, 6)]) * r
+    core = (part[:, None, :] + (np.linspace(-CORE_SPAN_RADII, CORE_SPAN_RADII, CORE_SAMPLES) * r)[None, :, None]
+            * nrm[:, None, :]).reshape(-1, 2)
+    u = np.concatenate([np.linspace(*RING_RADII, RING_SAMPLES), -np.linspace(*RING_RADII, RING_SAMPLES)]) * r
     ring = (part[:, None, :] + u[None, :, None] * nrm[:, None, :]).reshape(-1, 2)
     return core, ring
 
