@@ -327,21 +327,23 @@ def _mapper(shape, mm_per_px, calibration):
 
 
 def _line_intersection(p, d, q, n):
-    """Point where the ray p + a d meets the line {x : (x - q) . n = 0}."""
+    """Point where the ray p + a d meets the line {x : (x - q) . n = 0}; all (2,) float, the same units."""
     return p + d * ((q - p) @ n) / (d @ n)
 
 
 def _polyline_stations(curve):
-    """Cumulative arc length (px) along a polyline."""
+    """Cumulative arc length along a polyline: (M, 2) float -> (M,) float, the polyline's units (px)."""
     seg = np.hypot(*np.diff(curve, axis=0).T)
     return np.concatenate([[0.0], np.cumsum(seg)])
 
 
 def _resample(curve, s, s_new):
+    """The (M, 2) ``curve`` at stations ``s`` (M,) interpolated to ``s_new`` (K,): (K, 2) float."""
     return np.column_stack([np.interp(s_new, s, curve[:, 0]), np.interp(s_new, s, curve[:, 1])])
 
 
 def _normals(points):
+    """Unit normals (tangent turned +90 deg in [row, col]) of an (M, 2) polyline: (M, 2) float."""
     t = np.gradient(points, axis=0)
     t /= np.linalg.norm(t, axis=1, keepdims=True)
     return np.column_stack([-t[:, 1], t[:, 0]])
@@ -363,6 +365,9 @@ def _background_outliers(points, levels, tol):
     After the flat field the backdrop reads 1 nearly everywhere; an edge whose outside is another object (the
     platform touching the tip, the jaws, a ruler) does not, and its edge position is biased by that object's
     blur.
+
+    ``points`` : (M, 2) float, px; ``levels`` : (M,) float, flat-fielded (backdrop 1); ``tol`` : float, same.
+    Returns (M,) bool, True for an outlier or a non-finite point or level.
     """
     ok = np.isfinite(levels) & np.all(np.isfinite(points), axis=1)
     bad = ~ok
@@ -382,6 +387,7 @@ def _background_outliers(points, levels, tol):
 
 
 def _running_median(x, k):
+    """Median of ``x`` (M,) over a window of ``k`` samples (edges padded with the end values): (M,) float."""
     if len(x) <= k:
         return np.full(len(x), np.median(x))
     pad = np.concatenate([np.full(k // 2, x[0]), x, np.full(k // 2, x[-1])])
@@ -408,6 +414,25 @@ def _edges_on(sampler, stations_px, *, half_width, on_model=False):
     printed line along the silhouette, a fixture's blur).  With ``on_model`` (the stations lie on a fitted
     centerline) the edge farther from where the model puts it is dropped and the other one used; otherwise
     the station is dropped.
+
+    Parameters
+    ----------
+    sampler : vision.edges.ProfileSampler
+    stations_px : (K, 2) float, px, [row, col]
+        Points along the tube's centerline (coarse, or the fitted model's).
+    half_width : float, px
+        The tube's radius: how far out along the normals the edges are looked for.
+    on_model : bool
+
+    Returns
+    -------
+    _Edges
+        At the K' <= K stations kept: midpoints, both edges (NaN where not clean), contrast, two-edge flags.
+
+    Raises
+    ------
+    FitError
+        Fewer than :data:`MIN_TWO_EDGE_STATIONS` stations show both edges.
     """
     normals = _normals(stations_px)
     plus, minus, contrast, out_p, out_m = normal_edges(sampler, stations_px, normals, half_width_px=half_width)
@@ -467,13 +492,14 @@ class _Ends:
 
 
 def _face_line_mm(face: EndFace, mapper):
-    """The face line in the plane: (point mm, unit normal pointing out of the tube)."""
+    """The face line in the plane: ((2,) point mm, (2,) unit normal pointing out of the tube)."""
     c, nrm, _ = fit_line(mapper.to_plane(face.points))
     out = mapper.to_plane(face.point + face.normal * 5.0) - mapper.to_plane(face.point)
     return c, (nrm if nrm @ out > 0 else -nrm)
 
 
 def _angle(v):
+    """Direction of a (2,) vector, rad."""
     return float(np.arctan2(v[1], v[0]))
 
 
@@ -484,6 +510,10 @@ def _find_clamp_face(sampler, band: Band, core, t_clamp, half, clamp):
     jaws' straight face beside the band (jaws wider than the tube).  When both are found and disagree, the
     one nearer the tip is where the tube leaves the jaws: a step further back is the tube's own end inside
     jaws it shows between (pinch jaws), or the back of jaws of its own colour.
+
+    ``core`` : (M, 2) float, px, the band's path from clamp to tip; ``t_clamp`` : (2,) unit tangent into the
+    jaws; ``half`` : float, px, the tube's radius.  Returns the EndFace (points in px); raises CutOffError or
+    EndFaceError when neither kind of evidence shows a face.
     """
     path = core[::-1]
     found = {}
@@ -516,6 +546,11 @@ def _find_clamp_face(sampler, band: Band, core, t_clamp, half, clamp):
 
 
 def _find_tip_face(sampler, band: Band, core, t_tip, half):
+    """The tip's end face: a colour step across the band beyond its end, flat and square to the tube.
+
+    ``core`` : (M, 2) float, px, the band's path from clamp to tip; ``t_tip`` : (2,) unit tangent out of the
+    tip; ``half`` : float, px.  Returns the EndFace (px); raises TipCutOffError, EndFaceError or FitError.
+    """
     # a tip merged with a platform of its colour may end the band a few radii short of the face
     face = step_face(sampler, core, radius_px=half, back_px=FACE_BACK_RADII * half + FACE_BACK_PX,
                      ahead_px=(TIP_AHEAD_MERGED_RADII if band.tip_merged else TIP_AHEAD_RADII) * half + TIP_AHEAD_PX,
@@ -538,7 +573,12 @@ def _find_tip_face(sampler, band: Band, core, t_tip, half):
 
 
 def _ends(sampler, band: Band, mapper, clamp) -> _Ends:
-    """Both end faces, the straight runs from the band to them, and the end-tangent priors."""
+    """Both end faces, the straight runs from the band to them, and the end-tangent priors.
+
+    The clamp face is the calibration's reference line when it has one (``mapper.reference``), else found in
+    the photo.  Returns _Ends: faces in px, face lines in mm (plane), angle priors (rad, sigma rad).
+    Raises NoTubeError (a block, not a tube), CutOffError / TipCutOffError, EndFaceError, FitError.
+    """
     half = band.radius_px
     coarse = smooth_path(band.path_px, spacing_px=max(1.0, PATH_SPACING_RADII * half),
                          window_px=PATH_WINDOW_RADII * half)
@@ -647,7 +687,11 @@ def _fit(sampler, ends: _Ends, mapper, *, half, max_degree):
 
 
 def _check_quality(fit, edges: _Edges, mapper, width_mm):
-    """Refuse a fit whose figures say the edges were not the tube's silhouette."""
+    """Refuse a fit whose figures say the edges were not the tube's silhouette.
+
+    ``width_mm`` : (K2,) float, mm, the diameter at the two-edge stations.  Returns (residual px, median edge
+    contrast, two-edge fraction, robust relative width spread); raises QualityError naming the gate failed.
+    """
     scale = float(mapper.mm_per_px)
     residual_px = fit.rms / scale
     if residual_px > MAX_RESIDUAL_PX:
@@ -758,6 +802,37 @@ def measure_photo(image: np.ndarray, *, mm_per_px: float | None = None, calibrat
     if encoding not in ENCODINGS:
         raise ValueError(f"encoding must be one of {', '.join(ENCODINGS)}, got {encoding!r}")
     mapper = _mapper(np.shape(image), mm_per_px, calibration)
+    img, empty = _in_light(image, background, encoding=encoding)
+    band, sampler = _find_tube(img, empty, mapper, clamp=clamp, diameter_mm=diameter_mm)
+    ends = _ends(sampler, band, mapper, clamp)
+    fit, edges = _fit(sampler, ends, mapper, half=band.radius_px, max_degree=max_degree)
+    width_mm = _widths_mm(edges, mapper)
+    residual_px, contrast, two_frac, variation = _check_quality(fit, edges, mapper, width_mm)
+    _check_diameter(width_mm, diameter_mm, diameter_tolerance)
+    return _in_clamp_frame(fit, ends, edges, mapper, clamp, width_mm, residual_px=residual_px, contrast=contrast,
+                           two_frac=two_frac, variation=variation)
+
+
+def _in_light(image, background, *, encoding):
+    """The photo (exposure checked) and the empty-rig photo as float values proportional to light.
+
+    Parameters
+    ----------
+    image : (H, W[, C]) uint8, uint16 or float in [0, 1]
+    background : array like ``image``, or None
+    encoding : {"linear", "srgb"}
+
+    Returns
+    -------
+    img : (H, W, C) float in [0, 1], linear
+    empty : (H', W', C) float in [0, 1], linear, or None
+        The empty-rig photo with the photo's channel count (grey repeated, or colour averaged).
+
+    Raises
+    ------
+    ExposureError
+        The photo is under- or over-exposed (checked on its values as given).
+    """
     img = to_float(image)
     check_exposure(luminance(img))
     empty = None if background is None else to_float(background)
@@ -766,32 +841,65 @@ def measure_photo(image: np.ndarray, *, mm_per_px: float | None = None, calibrat
         empty = None if empty is None else srgb_to_linear(empty)
     if empty is not None and empty.shape[2] != img.shape[2]:  # a grey empty-rig photo of a colour camera
         empty = np.repeat(empty, 3, axis=2) if empty.shape[2] == 1 else empty.mean(axis=2, keepdims=True)
+    return img, empty
+
+
+def _find_tube(img, empty, mapper, *, clamp, diameter_mm):
+    """The backdrop modelled, the tube's band found in front of it, and the profile sampler over both.
+
+    Parameters
+    ----------
+    img : (H, W, C) float, linear
+    empty : (H', W', C) float, linear, or None
+        The empty-rig photo; one of another size raises ImageReadError (in the backdrop model).
+    mapper : PlaneMapping
+        Its ``reference`` clamp point, when there is one, picks the held band.
+    clamp : str
+    diameter_mm : float, mm, or None
+        Picks the tube among tube-like bands.
+
+    Returns
+    -------
+    band : vision.segment.Band
+        The tube's band (path and radius in px).
+    sampler : vision.edges.ProfileSampler
+        Flat-fielded colour profiles across the tube, the tube's and the backdrop's colours sampled.
+    """
     backdrop = model_backdrop(img, background=empty)
     ref = getattr(mapper, "reference", None)
     band = find_band(img, backdrop, clamp=clamp,
                      diameter_px=None if diameter_mm is None else float(diameter_mm) / float(mapper.mm_per_px),
                      clamp_point_px=None if ref is None else mapper.to_image(np.asarray(ref["clamp_point_mm"])))
-    half = band.radius_px
     sampler = ProfileSampler(img, backdrop, *_core_and_ring(band),
                              empty=empty if empty is not None and empty.shape == img.shape else None)
-    ends = _ends(sampler, band, mapper, clamp)
-    fit, edges = _fit(sampler, ends, mapper, half=half, max_degree=max_degree)
+    return band, sampler
+
+
+def _widths_mm(edges: _Edges, mapper) -> np.ndarray:
+    """The tube's outer diameter at the two-edge stations: (K2,) float, mm, in the order of ``edges``."""
     two = edges.two
-    width_mm = np.linalg.norm(mapper.to_plane(edges.plus[two]) - mapper.to_plane(edges.minus[two]), axis=1)
-    residual_px, contrast, two_frac, variation = _check_quality(fit, edges, mapper, width_mm)
-    if diameter_mm is not None and diameter_tolerance is not None:
+    return np.linalg.norm(mapper.to_plane(edges.plus[two]) - mapper.to_plane(edges.minus[two]), axis=1)
+
+
+def _check_diameter(width_mm, diameter_mm, tolerance) -> None:
+    """Refuse a tube whose median width (``width_mm`` : (K,) float, mm) is ``tolerance`` (relative) off
+    ``diameter_mm``; nothing to check when either is None."""
+    if diameter_mm is not None and tolerance is not None:
         measured = float(np.median(width_mm))
-        if abs(measured / float(diameter_mm) - 1) > diameter_tolerance:
+        if abs(measured / float(diameter_mm) - 1) > tolerance:
             raise QualityError(f"the tube measures {measured:.2f} mm wide but should be {float(diameter_mm):.2f} mm: "
                                "something of its colour runs along its silhouette, or this is another tube; look "
                                "at the overlay (--overlay), or try an empty-rig photo (--background)")
-    return _in_clamp_frame(fit, ends, edges, mapper, clamp, width_mm, residual_px=residual_px, contrast=contrast,
-                           two_frac=two_frac, variation=variation)
 
 
 def _in_clamp_frame(fit, ends: _Ends, edges: _Edges, mapper, clamp, width_mm, *, residual_px, contrast, two_frac,
                     variation) -> Measurement:
-    """The fitted curve as a Measurement in the clamp frame."""
+    """The fitted curve as a Measurement in the clamp frame.
+
+    The fit's curve is sampled at 201 points evenly spaced in arc length; the origin is its clamp end, x the
+    reference's clamped direction (or the fitted tangent there), y positive toward the tip's side.
+    ``width_mm`` : (K2,) float, mm, at the two-edge stations of ``edges``.
+    """
     s_grid, pts, th = fit.curve(201)
     ref = getattr(mapper, "reference", None)
     # the origin is where the centerline meets the clamp face (the fit starts on it: the reference line
