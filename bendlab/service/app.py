@@ -103,6 +103,20 @@ def _finite(x):
     return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else x
 
 
+#: What each error status means, in the OpenAPI schema of every route that can answer it.
+_WHY = {400: "A name or option refused (the detail says which and why)",
+        401: "Missing or wrong token",
+        403: "A file or folder that links outside the data folder: never served",
+        404: "No such campaign, test, trace or photo",
+        409: "The stored file is damaged (the detail names it): run `bendlab dataset check --repair`"}
+_NAME_PARAM = PathParam(pattern=NAME_RE.pattern, max_length=100,
+                        description="Campaign name: the stem of <data>/<name>.h5")
+_TEST_PARAM = PathParam(pattern=TEST_RE.pattern, max_length=69,
+                        description="Test id (S07.1) or a sample id (S07) for the test that represents it")
+_PNG = {200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}}}, "description": "PNG"}}
+_CSV = {"content": {"text/csv": {"schema": {"type": "string"}}}}
+
+
 def build_app(settings: ServiceSettings) -> FastAPI:
     """The FastAPI app serving ``settings.data_dir`` read-only.
 
@@ -111,100 +125,117 @@ def build_app(settings: ServiceSettings) -> FastAPI:
     ValueError
         The data folder does not exist, or the token is missing, blank or too short for a public bind.
     """
-    import dataset
-    from dataset.schema import SAMPLE_COLUMNS, SIM_COLUMNS
-    from dataset.store import choose_sample_entries, read_meta, read_meta_report, samples_frame, test_files
-
     token = _checked_token(settings)
     root = Path(settings.data_dir).resolve()
     if not root.is_dir():
         raise ValueError(f"data folder {settings.data_dir} does not exist")
-
     app = FastAPI(title="bendlab data service", version=_version(),
                   description="Read-only access to bend-test campaigns: metadata, samples, traces, photos.")
-
     if token:
-        expected = token.encode()
-
-        @app.middleware("http")
-        async def _check_token(request: Request, call_next):
-            auth = request.headers.get("authorization", "")
-            given = auth[7:].strip().encode() if auth.lower().startswith("bearer ") else b""
-            if not secrets.compare_digest(given, expected):
-                return JSONResponse({"detail": "missing or wrong token: send 'Authorization: Bearer <token>'"},
-                                    status_code=401, headers={"WWW-Authenticate": "Bearer"})
-            return await call_next(request)
-
-    @app.exception_handler(RequestValidationError)
-    async def _refused(request: Request, exc: RequestValidationError):
-        # names are refused with 400 and one readable sentence (the schema's `pattern` says the same), not
-        # FastAPI's 422 list: a bad name is a bad request, and clients read `detail` as text everywhere
-        return JSONResponse({"detail": "; ".join(_refusal(e) for e in exc.errors())}, status_code=400)
-
-    why = {400: "A name or option refused (the detail says which and why)",
-           401: "Missing or wrong token",
-           403: "A file or folder that links outside the data folder: never served",
-           404: "No such campaign, test, trace or photo",
-           409: "The stored file is damaged (the detail names it): run `bendlab dataset check --repair`"}
+        _require_token(app, token)
+    app.add_exception_handler(RequestValidationError, _refused)
+    store = _Campaigns(root)
 
     def errors(*codes: int) -> dict:
+        """The error responses of a route answering ``codes`` (and 401 when a token is required)."""
         codes = codes + ((401,) if token else ())
-        return {c: {"model": Error, "description": why[c]} for c in sorted(codes)}
+        return {c: {"model": Error, "description": _WHY[c]} for c in sorted(codes)}
 
-    name_param = PathParam(pattern=NAME_RE.pattern, max_length=100,
-                           description="Campaign name: the stem of <data>/<name>.h5")
-    test_param = PathParam(pattern=TEST_RE.pattern, max_length=69,
-                           description="Test id (S07.1) or a sample id (S07) for the test that represents it")
+    _campaign_routes(app, store, errors)
+    _test_routes(app, store, errors)
+    _model_routes(app, store, errors)
+    _answer_400_in_schema(app, token=bool(token))
+    return app
 
-    def inside(p: Path) -> bool:
-        return p.resolve().is_relative_to(root)
 
-    def shown(p: Path) -> str:
-        return p.relative_to(root).as_posix()
+def _require_token(app: FastAPI, token: str) -> None:
+    """Every request must carry ``Authorization: Bearer <token>`` (compared in constant time), else 401."""
+    expected = token.encode()
 
-    def clean(exc: Exception) -> str:
+    @app.middleware("http")
+    async def _check_token(request: Request, call_next):
+        auth = request.headers.get("authorization", "")
+        given = auth[7:].strip().encode() if auth.lower().startswith("bearer ") else b""
+        if not secrets.compare_digest(given, expected):
+            return JSONResponse({"detail": "missing or wrong token: send 'Authorization: Bearer <token>'"},
+                                status_code=401, headers={"WWW-Authenticate": "Bearer"})
+        return await call_next(request)
+
+
+async def _refused(request: Request, exc: RequestValidationError):
+    # names are refused with 400 and one readable sentence (the schema's `pattern` says the same), not
+    # FastAPI's 422 list: a bad name is a bad request, and clients read `detail` as text everywhere
+    return JSONResponse({"detail": "; ".join(_refusal(e) for e in exc.errors())}, status_code=400)
+
+
+class _Campaigns:
+    """The data folder as the routes read it: campaign and test names to files that stay inside it, and the
+    readers that serve what can be read of a damaged campaign (raising HTTPException with the status)."""
+
+    def __init__(self, root: Path):
+        self.root = root
+
+    def inside(self, p: Path) -> bool:
+        return p.resolve().is_relative_to(self.root)
+
+    def shown(self, p: Path) -> str:
+        return p.relative_to(self.root).as_posix()
+
+    def clean(self, exc: Exception) -> str:
         # a reason goes to clients: say what failed, but never where the data folder lies on the server.
         # dataset.DamagedFileError carries its own reason (its message starts with the file, named anyway)
         reason = getattr(exc, "reason", None) if getattr(exc, "file", None) else None
-        return (str(reason) if reason else f"{type(exc).__name__}: {exc}").replace(str(root), "<data>")
+        return (str(reason) if reason else f"{type(exc).__name__}: {exc}").replace(str(self.root), "<data>")
 
-    def campaign_path(name: str) -> Path:
+    def campaign_path(self, name: str) -> Path:
+        import dataset
+
         if not NAME_RE.fullmatch(name):
             raise HTTPException(400, f"campaign name {name!r} refused: {_NAME_HELP}")
-        path = root / f"{name}.h5"
+        path = self.root / f"{name}.h5"
         folder = dataset.tests_dir(path)
         for p in (path, folder, folder / "campaign.json"):
-            if (p.exists() or p.is_symlink()) and not inside(p):
+            if (p.exists() or p.is_symlink()) and not self.inside(p):
                 log.warning("refused campaign %r: %s %s", name, p, _LINK_OUT)
-                raise HTTPException(403, f"campaign {name!r} refused: {shown(p)} {_LINK_OUT}")
+                raise HTTPException(403, f"campaign {name!r} refused: {self.shown(p)} {_LINK_OUT}")
         if not (folder / "campaign.json").is_file():
             raise HTTPException(404, f"no campaign {name!r}; GET /campaigns lists them")
         return path
 
-    def links_out(path: Path) -> list[DamagedFile]:
+    def links_out(self, path: Path) -> list[DamagedFile]:
+        import dataset
+        from dataset.store import test_files
+
         out = []
         for p in test_files(dataset.tests_dir(path)):
-            if not inside(p):
+            if not self.inside(p):
                 log.warning("not serving %s: it %s", p, _LINK_OUT)
                 out.append(DamagedFile(file=p.name, reason=_LINK_OUT))
         return out
 
-    def scan(path: Path) -> tuple[list, list[DamagedFile]]:
+    def scan(self, path: Path) -> tuple[list, list[DamagedFile]]:
         """The campaign's readable test entries (scalars) and the files left out, with why."""
+        import dataset
+        from dataset.store import test_files
+
         entries, problems = [], []
         for p in test_files(dataset.tests_dir(path)):
-            if not inside(p):
+            if not self.inside(p):
                 problems.append(DamagedFile(file=p.name, reason=_LINK_OUT))
                 continue
             try:
                 entries.append(dataset.read_test(p, arrays=False))
             except _DAMAGE as exc:
                 log.warning("not serving damaged test file %s: %s", p, exc)
-                problems.append(DamagedFile(file=p.name, reason=clean(exc)))
+                problems.append(DamagedFile(file=p.name, reason=self.clean(exc)))
         return entries, problems
 
-    def damage(path: Path, links: list[DamagedFile]) -> list[DamagedFile]:
+    def damage(self, path: Path, links: list[DamagedFile]) -> list[DamagedFile]:
         """Damaged test files, and campaign.json when it is served from the index's copy."""
+        import dataset
+        from dataset.store import read_meta_report
+
+        root = self.root
         out = []
         try:
             why = read_meta_report(path)[1]
@@ -219,24 +250,28 @@ def build_app(settings: ServiceSettings) -> FastAPI:
                               for f, r in dataset.damaged_files(path)]
             except _DAMAGE as exc:
                 log.warning("%s: cannot list its damaged files: %s", path, exc)
-        return out + scan(path)[1]
+        return out + self.scan(path)[1]
 
-    def stored_meta(path: Path, name: str) -> dict:
+    def stored_meta(self, path: Path, name: str) -> dict:
+        from dataset.store import read_meta
+
         try:
             return read_meta(path)
         except _DAMAGE as exc:
             log.warning("%s: campaign metadata unreadable: %s", path, exc)
-            raise HTTPException(409, f"campaign {name!r}: its campaign.json cannot be read ({clean(exc)}); "
+            raise HTTPException(409, f"campaign {name!r}: its campaign.json cannot be read ({self.clean(exc)}); "
                                      "run `bendlab dataset check --repair`") from None
 
-    def metadata_of(path: Path, name: str, links: list[DamagedFile]) -> dict:
+    def metadata_of(self, path: Path, name: str, links: list[DamagedFile]) -> dict:
+        import dataset
+
         if not links:
             try:
                 return dataset.load_metadata(path)
             except _DAMAGE as exc:  # a damaged test file or campaign.json: build it from what can be read
                 log.warning("%s: reading its test files one by one: %s", path, exc)
-        meta = dict(stored_meta(path, name))
-        entries, _ = scan(path)
+        meta = dict(self.stored_meta(path, name))
+        entries, _ = self.scan(path)
         # as dataset.load_metadata derives them when the index lags: from the tests, ok ones first
         ok = [e for e in entries if e.status == "ok"] or entries
         if meta.get("force_target_n") is None and ok:
@@ -246,110 +281,136 @@ def build_app(settings: ServiceSettings) -> FastAPI:
         meta["updated_at"] = max([meta.get("created_at", "")] + [e.finished_at for e in entries if e.finished_at])
         return meta
 
-    def table_of(path: Path, name: str, links: list[DamagedFile]):
+    def table_of(self, path: Path, name: str, links: list[DamagedFile]):
+        import dataset
+        from dataset.store import samples_frame
+
         if not links:
             try:
                 return dataset.load(path)
             except _DAMAGE as exc:
                 log.warning("%s: reading its test files one by one: %s", path, exc)
-        meta = stored_meta(path, name)
-        entries, _ = scan(path)
+        meta = self.stored_meta(path, name)
+        entries, _ = self.scan(path)
         return samples_frame(entries, simulated=bool(meta.get("simulated")), order=meta.get("plan", ()))
 
-    def test_entry(name: str, test_id: str, *, arrays: bool):
-        path = campaign_path(name)
+    def test_entry(self, name: str, test_id: str, *, arrays: bool):
+        import dataset
+
+        path = self.campaign_path(name)
         if not TEST_RE.fullmatch(test_id):
             raise HTTPException(400, f"test id {test_id!r} refused: {_TEST_HELP}")
-        folder = dataset.tests_dir(path)
-        if "." in test_id:
-            target = folder / f"{test_id}.h5"
-        else:
-            entries, problems = scan(path)
-            chosen = choose_sample_entries(entries).get(test_id)
-            if chosen is None:
-                mine = [d for d in problems if d.file.startswith(f"{test_id}.")]
-                if mine:
-                    raise HTTPException(403 if all(d.reason == _LINK_OUT for d in mine) else 409,
-                                        f"sample {test_id!r} of campaign {name!r}: no test file can be served: "
-                                        + "; ".join(f"{d.file} {d.reason}" if d.reason == _LINK_OUT
-                                                    else f"{d.file} is damaged ({d.reason})" for d in mine))
-                raise HTTPException(404, f"no test of sample {test_id!r} in campaign {name!r}; "
-                                         f"GET /campaigns/{name}/tests lists them")
-            target = folder / chosen.file_name
+        target = self._test_file(path, name, test_id)
         if not (target.is_file() or target.is_symlink()):
             raise HTTPException(404, f"no test {test_id!r} in campaign {name!r}; "
                                      f"GET /campaigns/{name}/tests lists them")
-        if not inside(target):
+        if not self.inside(target):
             log.warning("refused test %s of campaign %r: %s %s", test_id, name, target, _LINK_OUT)
-            raise HTTPException(403, f"test {test_id!r} of campaign {name!r} refused: its file {shown(target)} "
-                                     f"{_LINK_OUT}")
+            raise HTTPException(403, f"test {test_id!r} of campaign {name!r} refused: its file "
+                                     f"{self.shown(target)} {_LINK_OUT}")
         try:
             return dataset.read_test(target, arrays=arrays)
         except _DAMAGE as exc:
             log.warning("refused damaged test file %s: %s", target, exc)
-            raise HTTPException(409, f"test {test_id!r} of campaign {name!r}: its file {shown(target)} is damaged "
-                                     f"({clean(exc)}); run `bendlab dataset check --repair`") from None
+            raise HTTPException(409, f"test {test_id!r} of campaign {name!r}: its file {self.shown(target)} is "
+                                     f"damaged ({self.clean(exc)}); run `bendlab dataset check --repair`") from None
+
+    def _test_file(self, path: Path, name: str, test_id: str) -> Path:
+        """The file of a test id, or of the test that represents a sample id (403 / 409 / 404 without one)."""
+        import dataset
+        from dataset.store import choose_sample_entries
+
+        folder = dataset.tests_dir(path)
+        if "." in test_id:
+            return folder / f"{test_id}.h5"
+        entries, problems = self.scan(path)
+        chosen = choose_sample_entries(entries).get(test_id)
+        if chosen is None:
+            mine = [d for d in problems if d.file.startswith(f"{test_id}.")]
+            if mine:
+                raise HTTPException(403 if all(d.reason == _LINK_OUT for d in mine) else 409,
+                                    f"sample {test_id!r} of campaign {name!r}: no test file can be served: "
+                                    + "; ".join(f"{d.file} {d.reason}" if d.reason == _LINK_OUT
+                                                else f"{d.file} is damaged ({d.reason})" for d in mine))
+            raise HTTPException(404, f"no test of sample {test_id!r} in campaign {name!r}; "
+                                     f"GET /campaigns/{name}/tests lists them")
+        return folder / chosen.file_name
+
+
+def _campaign_routes(app: FastAPI, store: _Campaigns, errors) -> None:
+    """``/campaigns``, ``/campaigns/{name}`` and its samples table (JSON and CSV)."""
+    from dataset.schema import SAMPLE_COLUMNS, SIM_COLUMNS
 
     @app.get("/campaigns", response_model=list[CampaignSummary], summary="List the campaigns",
              responses=errors())
     def list_campaigns():
-        out = []
-        for p in sorted(root.glob("*.h5")):
-            if not NAME_RE.fullmatch(p.stem):
-                continue
-            try:
-                path = campaign_path(p.stem)
-            except HTTPException:  # not a campaign (404), or one that links out (403, warned): not listed
-                continue
-            try:
-                links = links_out(path)
-                meta = metadata_of(path, p.stem, links)
-                table = table_of(path, p.stem, links)
-                out.append(CampaignSummary(name=p.stem, material=meta["material"],
-                                           simulated=bool(meta["simulated"]), n_samples=len(table),
-                                           n_ok=int((table["status"] == "ok").sum()), updated_at=meta["updated_at"],
-                                           damaged=damage(path, links)))
-            except (HTTPException, *_DAMAGE) as exc:
-                reason = exc.detail if isinstance(exc, HTTPException) else clean(exc)
-                log.warning("campaign %s listed as damaged: %s", p.stem, reason)
-                out.append(CampaignSummary(name=p.stem, material=None, simulated=None, n_samples=None, n_ok=None,
-                                           updated_at=None, error=reason))
-        return out
+        listed = ((p.stem, _listed_path(store, p)) for p in sorted(store.root.glob("*.h5")))
+        return [_summary(store, path, name) for name, path in listed if path is not None]
 
     @app.get("/campaigns/{name}", response_model=CampaignMetadata, summary="A campaign's metadata",
              responses=errors(400, 403, 404, 409))
-    def campaign_metadata(name: str = name_param):
-        path = campaign_path(name)
-        links = links_out(path)
-        meta = metadata_of(path, name, links)
-        return CampaignMetadata(name=name, plan=list(meta.get("plan", [])), damaged=damage(path, links),
+    def campaign_metadata(name: str = _NAME_PARAM):
+        path = store.campaign_path(name)
+        links = store.links_out(path)
+        meta = store.metadata_of(path, name, links)
+        return CampaignMetadata(name=name, plan=list(meta.get("plan", [])), damaged=store.damage(path, links),
                                 **{k: _finite(meta.get(k)) for k in CampaignMetadata.model_fields
                                    if k not in ("name", "plan", "damaged")})
 
     @app.get("/campaigns/{name}/samples", response_model=SamplesTable, summary="The samples table (JSON)",
              responses=errors(400, 403, 404, 409))
-    def samples(name: str = name_param):
-        path = campaign_path(name)
-        table = table_of(path, name, links_out(path))
+    def samples(name: str = _NAME_PARAM):
+        path = store.campaign_path(name)
+        table = store.table_of(path, name, store.links_out(path))
         units = {c: u for c, u, _ in SAMPLE_COLUMNS + SIM_COLUMNS}
         rows = [SampleRow(**json_safe(r)) for r in table.to_dict(orient="records")]
         return SamplesTable(campaign=name, columns=[Column(name=c, unit=units[c]) for c in table.columns], rows=rows)
 
     @app.get("/campaigns/{name}/samples.csv", summary="The samples table (CSV)", response_class=Response,
-             responses={200: {"content": {"text/csv": {"schema": {"type": "string"}}}, "description": "CSV"},
-                        **errors(400, 403, 404, 409)})
-    def samples_csv(name: str = name_param):
-        path = campaign_path(name)
-        table = table_of(path, name, links_out(path))
+             responses={200: {**_CSV, "description": "CSV"}, **errors(400, 403, 404, 409)})
+    def samples_csv(name: str = _NAME_PARAM):
+        path = store.campaign_path(name)
+        table = store.table_of(path, name, store.links_out(path))
         return Response(table.to_csv(index=False), media_type="text/csv",
                         headers={"Content-Disposition": f'attachment; filename="{name}-samples.csv"'})
+
+
+def _listed_path(store: _Campaigns, p: Path) -> Path | None:
+    """The campaign ``GET /campaigns`` lists for ``<data>/<p>``, or None: not a campaign's name, not a campaign,
+    or one whose files link out of the folder."""
+    if not NAME_RE.fullmatch(p.stem):
+        return None
+    try:
+        return store.campaign_path(p.stem)
+    except HTTPException:  # not a campaign (404), or one that links out (403, warned): not listed
+        return None
+
+
+def _summary(store: _Campaigns, path: Path, name: str) -> CampaignSummary:
+    """One campaign's line in ``GET /campaigns``: its figures, or the error that keeps them from being read."""
+    try:
+        links = store.links_out(path)
+        meta = store.metadata_of(path, name, links)
+        table = store.table_of(path, name, links)
+        return CampaignSummary(name=name, material=meta["material"], simulated=bool(meta["simulated"]),
+                               n_samples=len(table), n_ok=int((table["status"] == "ok").sum()),
+                               updated_at=meta["updated_at"], damaged=store.damage(path, links))
+    except (HTTPException, *_DAMAGE) as exc:
+        reason = exc.detail if isinstance(exc, HTTPException) else store.clean(exc)
+        log.warning("campaign %s listed as damaged: %s", name, reason)
+        return CampaignSummary(name=name, material=None, simulated=None, n_samples=None, n_ok=None,
+                               updated_at=None, error=reason)
+
+
+def _test_routes(app: FastAPI, store: _Campaigns, errors) -> None:
+    """``/campaigns/{name}/tests``, one test's record, its trace, photo and overlay."""
 
     @app.get("/campaigns/{name}/tests", response_model=list[TestSummary],
              summary="Every stored test (attempt); damaged files are left out (the campaign's `damaged` names them)",
              responses=errors(400, 403, 404, 409))
-    def tests(name: str = name_param):
-        path = campaign_path(name)
-        entries, _ = scan(path)
+    def tests(name: str = _NAME_PARAM):
+        path = store.campaign_path(name)
+        entries, _ = store.scan(path)
         return [TestSummary(test_id=e.test_id, sample_id=e.sample_id, attempt=e.attempt, status=e.status,
                             reason=e.reason, interrupted=e.interrupted, started_at=e.started_at,
                             finished_at=e.finished_at)
@@ -357,74 +418,83 @@ def build_app(settings: ServiceSettings) -> FastAPI:
 
     @app.get("/campaigns/{name}/tests/{test_id}", response_model=TestRecord, summary="One test's record",
              responses=errors(400, 403, 404, 409))
-    def test_record(name: str = name_param, test_id: str = test_param):
-        e = test_entry(name, test_id, arrays=True)
-        base = f"/campaigns/{name}/tests/{e.test_id}"
-        links = {"trace": f"{base}/trace"}
-        if e.photo is not None:
-            links |= {"photo": f"{base}/photo.png", "overlay": f"{base}/overlay.png"}
-        photo = None if e.photo is None else {**json_safe(e.photo_info), "shape": list(e.photo.shape),
-                                             "dtype": str(e.photo.dtype)}
-        return TestRecord(
-            campaign=name, test_id=e.test_id, sample_id=e.sample_id, attempt=e.attempt, status=e.status,
-            reason=e.reason, interrupted=e.interrupted,
-            specimen={k: getattr(e, k) for k in ("diameter_mm", "thickness_mm", "length_mm", "free_length_mm")},
-            results={k: _finite(getattr(e, k)) for k in ("force_target_n", "force_n", "hold_max_error_n",
-                                                         "hold_duration_s", "deflection_mm", "phi_rad",
-                                                         "arc_length_mm", "metric_per_mm")},
-            started_at=e.started_at, finished_at=e.finished_at, retries=e.retries,
-            trace_length=len(e.traces.get("time_s", ())), photo=photo, vision=json_safe(e.vision),
-            config=e.config, config_hash=e.config_hash, sim=json_safe(e.sim), notes=e.notes, links=links)
+    def test_record(name: str = _NAME_PARAM, test_id: str = _TEST_PARAM):
+        return _record(name, store.test_entry(name, test_id, arrays=True))
 
     @app.get("/campaigns/{name}/tests/{test_id}/trace", response_model=Trace,
              summary="Force and position against time (JSON; ?format=csv for CSV)",
-             responses={200: {"content": {"text/csv": {"schema": {"type": "string"}}}},
-                        **errors(400, 403, 404, 409)})
-    def trace(name: str = name_param, test_id: str = test_param, format: Literal["json", "csv"] = "json"):
-        e = test_entry(name, test_id, arrays=True)
-        if not e.traces:
-            raise HTTPException(404, f"test {e.test_id} has no traces (imported bench data)")
-        tr = {k: np.asarray(e.traces[k]) for k in ("time_s", "force_n", "position_mm")}
-        phase = np.asarray(e.traces.get("phase", np.zeros(len(tr["time_s"]), dtype=int)), dtype=int)
-        if format == "csv":
-            lines = ["time_s,force_n,position_mm,phase"]
-            lines += [f"{t!r},{f!r},{x!r},{e.phase_names[p] if p < len(e.phase_names) else p}"
-                      for t, f, x, p in zip(tr["time_s"].tolist(), tr["force_n"].tolist(),
-                                            tr["position_mm"].tolist(), phase.tolist())]
-            return Response("\n".join(lines) + "\n", media_type="text/csv")
-        return Trace(test_id=e.test_id, units={"time_s": "s", "force_n": "N", "position_mm": "mm", "phase": ""},
-                     phase_names=list(e.phase_names), phase=phase.tolist(),
-                     **{k: v.astype(float).tolist() for k, v in tr.items()})
-
-    png = {200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
-                 "description": "PNG"}}
+             responses={200: _CSV, **errors(400, 403, 404, 409)})
+    def trace(name: str = _NAME_PARAM, test_id: str = _TEST_PARAM, format: Literal["json", "csv"] = "json"):
+        return _trace(store.test_entry(name, test_id, arrays=True), format)
 
     @app.get("/campaigns/{name}/tests/{test_id}/photo.png", summary="The raw photo (PNG, 8 or 16 bit)",
-             response_class=Response, responses={**png, **errors(400, 403, 404, 409)})
-    def photo(name: str = name_param, test_id: str = test_param):
+             response_class=Response, responses={**_PNG, **errors(400, 403, 404, 409)})
+    def photo(name: str = _NAME_PARAM, test_id: str = _TEST_PARAM):
         from bendlab.service.images import png_bytes
 
-        e = test_entry(name, test_id, arrays=True)
+        e = store.test_entry(name, test_id, arrays=True)
         if e.photo is None:
             raise HTTPException(404, f"test {e.test_id} has no photo")
         return Response(png_bytes(e.photo), media_type="image/png")
 
     @app.get("/campaigns/{name}/tests/{test_id}/overlay.png",
              summary="The photo with the measured centerline drawn on it (PNG, 8 bit)",
-             response_class=Response, responses={**png, **errors(400, 403, 404, 409)})
-    def overlay(name: str = name_param, test_id: str = test_param):
+             response_class=Response, responses={**_PNG, **errors(400, 403, 404, 409)})
+    def overlay(name: str = _NAME_PARAM, test_id: str = _TEST_PARAM):
         from bendlab.service.images import overlay_png
 
-        e = test_entry(name, test_id, arrays=True)
+        e = store.test_entry(name, test_id, arrays=True)
         if e.photo is None:
             raise HTTPException(404, f"test {e.test_id} has no photo")
         return Response(overlay_png(e.photo, e.vision), media_type="image/png")
 
+
+def _record(name: str, e) -> TestRecord:
+    """One test's record (a :class:`dataset.TestEntry` read with its arrays) with links to its trace and
+    photos."""
+    base = f"/campaigns/{name}/tests/{e.test_id}"
+    links = {"trace": f"{base}/trace"}
+    if e.photo is not None:
+        links |= {"photo": f"{base}/photo.png", "overlay": f"{base}/overlay.png"}
+    photo = None if e.photo is None else {**json_safe(e.photo_info), "shape": list(e.photo.shape),
+                                         "dtype": str(e.photo.dtype)}
+    return TestRecord(
+        campaign=name, test_id=e.test_id, sample_id=e.sample_id, attempt=e.attempt, status=e.status,
+        reason=e.reason, interrupted=e.interrupted,
+        specimen={k: getattr(e, k) for k in ("diameter_mm", "thickness_mm", "length_mm", "free_length_mm")},
+        results={k: _finite(getattr(e, k)) for k in ("force_target_n", "force_n", "hold_max_error_n",
+                                                     "hold_duration_s", "deflection_mm", "phi_rad",
+                                                     "arc_length_mm", "metric_per_mm")},
+        started_at=e.started_at, finished_at=e.finished_at, retries=e.retries,
+        trace_length=len(e.traces.get("time_s", ())), photo=photo, vision=json_safe(e.vision),
+        config=e.config, config_hash=e.config_hash, sim=json_safe(e.sim), notes=e.notes, links=links)
+
+
+def _trace(e, format: str):
+    """A test's force and position against time (s, N, mm) with its phases: a Trace, or CSV text."""
+    if not e.traces:
+        raise HTTPException(404, f"test {e.test_id} has no traces (imported bench data)")
+    tr = {k: np.asarray(e.traces[k]) for k in ("time_s", "force_n", "position_mm")}
+    phase = np.asarray(e.traces.get("phase", np.zeros(len(tr["time_s"]), dtype=int)), dtype=int)
+    if format == "csv":
+        lines = ["time_s,force_n,position_mm,phase"]
+        lines += [f"{t!r},{f!r},{x!r},{e.phase_names[p] if p < len(e.phase_names) else p}"
+                  for t, f, x, p in zip(tr["time_s"].tolist(), tr["force_n"].tolist(),
+                                        tr["position_mm"].tolist(), phase.tolist())]
+        return Response("\n".join(lines) + "\n", media_type="text/csv")
+    return Trace(test_id=e.test_id, units={"time_s": "s", "force_n": "N", "position_mm": "mm", "phase": ""},
+                 phase_names=list(e.phase_names), phase=phase.tolist(),
+                 **{k: v.astype(float).tolist() for k, v in tr.items()})
+
+
+def _model_routes(app: FastAPI, store: _Campaigns, errors) -> None:
+    """``/models``: the trained model files in ``<data>/models``."""
+
     @app.get("/models", response_model=list[ModelInfo], summary="Trained model files in <data>/models",
              responses=errors(403))
     def models():
-        folder = root / "models"
-        if folder.is_symlink() and not inside(folder):
+        folder = store.root / "models"
+        if folder.is_symlink() and not store.inside(folder):
             log.warning("refused the models folder %s: it %s", folder, _LINK_OUT)
             raise HTTPException(403, f"the models folder {_LINK_OUT}: it is not served")
         if not folder.is_dir():
@@ -433,7 +503,7 @@ def build_app(settings: ServiceSettings) -> FastAPI:
         for p in sorted(folder.iterdir()):
             if p.name.startswith(".") or not p.is_file():
                 continue
-            if not inside(p):
+            if not store.inside(p):
                 log.warning("not listing model file %s: it %s", p, _LINK_OUT)
                 continue
             st = p.stat()
@@ -442,12 +512,16 @@ def build_app(settings: ServiceSettings) -> FastAPI:
                                  .isoformat(timespec="seconds")))
         return out
 
+
+def _answer_400_in_schema(app: FastAPI, *, token: bool) -> None:
+    """The OpenAPI schema as the app answers: validation errors 400 (never 422), the bearer token when
+    required."""
     schema_of = app.openapi
 
     def openapi() -> dict:
         if app.openapi_schema is None:
             schema = schema_of()
-            # validation errors are answered 400 (above), never 422: say so in the schema too
+            # validation errors are answered 400 (see _refused), never 422: say so in the schema too
             for item in schema.get("paths", {}).values():
                 for op in item.values():
                     op.get("responses", {}).pop("422", None)
@@ -461,7 +535,6 @@ def build_app(settings: ServiceSettings) -> FastAPI:
         return app.openapi_schema
 
     app.openapi = openapi
-    return app
 
 
 def _refusal(error: dict) -> str:
