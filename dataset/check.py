@@ -22,8 +22,9 @@ from dataset.errors import DamagedFileError
 from dataset.integrity import quarantined_names, unreadable_datasets, writer_active
 from dataset.record import TestEntry, read_test
 from dataset.schema import METADATA_KEYS, PREFIX, SAMPLE_COLUMNS, SCHEMA_VERSION, SIM_COLUMNS
-from dataset.store import (LOCK_NAME, META_NAME, FileStamp, _split_test_file, _text, index_stamps, lag_message,
-                           read_meta_report, samples_frame, test_files, tests_dir, verify_file)
+from dataset.store import (LOCK_NAME, META_NAME, FileStamp, index_stamps, lag_message, read_meta_report,
+                           samples_frame, size_problem, split_test_file, test_files, tests_dir, text_values,
+                           verify_file)
 
 #: Force band of an ok test whose file does not record the rig's hold band (imported bench data, files
 #: written without a config): the mean hold force within this fraction of the target.  Wider than the rig's
@@ -175,7 +176,7 @@ def _compare_index(path: Path, g: h5py.Group, frame, cols, skip: set[str]) -> li
     """The index's samples table against the one built from the test files, value by value."""
     out: list[str] = []
     units = {name: unit for name, unit, _ in cols}
-    ids = _text(g["sample_id"][()])
+    ids = text_values(g["sample_id"][()])
     rows = {sid: i for i, sid in enumerate(ids)}
     by_id = frame.set_index("sample_id", drop=False)
     for sid in frame["sample_id"]:
@@ -189,7 +190,7 @@ def _compare_index(path: Path, g: h5py.Group, frame, cols, skip: set[str]) -> li
             if name not in g:
                 continue
             stored = g[name][i]
-            stored = _text([stored])[0] if kind == "str" else float(stored)
+            stored = text_values([stored])[0] if kind == "str" else float(stored)
             actual = float(by_id.at[sid, name]) if kind == "float" else str(by_id.at[sid, name])
             if not _same(stored, actual):
                 unit = f" {units[name]}" if units[name] else ""
@@ -232,7 +233,7 @@ def check(path: str | Path) -> CheckReport:
     files = test_files(folder)
     entries = [e for e in (_check_test_file(p, (stamps or {}).get(p.name), problems, damaged) for p in files)
                if e is not None]
-    damaged_samples = {_split_test_file(name)[0]: name for name, _ in damaged if name != META_NAME}
+    damaged_samples = {split_test_file(name)[0]: name for name, _ in damaged if name != META_NAME}
     quarantined = quarantined_names(folder)
     by_sample: dict[str, list] = {}
     for e in entries:
@@ -241,8 +242,8 @@ def check(path: str | Path) -> CheckReport:
         n_ok = sum(e.status == "ok" for e in es)
         if n_ok > 1:
             problems.append(f"sample {sid}: {n_ok} ok tests (duplicates)")
-        attempts = sorted({e.attempt for e in es} | {a for s, a in map(_split_test_file, quarantined) if s == sid}
-                          | {_split_test_file(n)[1] for n, _ in damaged if _split_test_file(n)[0] == sid})
+        attempts = sorted({e.attempt for e in es} | {a for s, a in map(split_test_file, quarantined) if s == sid}
+                          | {split_test_file(n)[1] for n, _ in damaged if split_test_file(n)[0] == sid})
         if attempts != list(range(1, len(attempts) + 1)):
             warnings.append(f"sample {sid}: attempts {attempts} have gaps")
     for sid, name in sorted(damaged_samples.items()):
@@ -339,7 +340,7 @@ def _check_index(path: Path, meta: dict, frame, *, exact: bool, skip: set[str],
         if len(lengths) > 1:
             problems.append(f"{path}: samples columns have different lengths {sorted(lengths)}")
         elif exact and "sample_id" in g:
-            ids = _text(g["sample_id"][()])
+            ids = text_values(g["sample_id"][()])
             if not skip and ids != frame["sample_id"].tolist():
                 problems.append(f"{path}: samples table does not match the test files; run --repair")
             else:
@@ -367,20 +368,20 @@ def repair(path: str | Path) -> RepairReport:
     verified dataset by dataset, only for files the index holds no sha256 of.
     """
     from dataset.integrity import file_sha256
-    from dataset.store import CampaignWriter, _size_problem
+    from dataset.store import CampaignWriter
 
     path = Path(path)
     # what the index recorded, read before the writer's open rebuilds it (that stamps unindexed files anew)
     listed = index_stamps(path) or {}
     with CampaignWriter.open(path) as w:  # quarantines files that do not read, restores campaign.json
         bad: list[tuple[str, str]] = []
-        for name in sorted(w._entries):
+        for name in w.test_names():
             p = w.folder / name
             recorded = listed.get(name)
             if recorded is not None:
                 # the index's record is the truth of what was stored; a file that no longer hashes to it
                 # changed after it was stored, and none of its values may go into the index
-                why = _size_problem(p, recorded)
+                why = size_problem(p, recorded)
                 if not why and file_sha256(p) != recorded[0]:
                     why = "its content differs from what the index recorded when it was stored (sha256 mismatch)"
             else:
@@ -388,9 +389,7 @@ def repair(path: str | Path) -> RepairReport:
             if why:
                 bad.append((name, why))
         for name, why in bad:
-            del w._entries[name]
-            w._stamps.pop(name, None)
-            w._quarantine(name, why)
+            w.quarantine_test(name, why)
         moved = list(w.quarantined)
-        w._write_index()
+        w.rebuild_index()
     return RepairReport(str(path), tuple((n, why, str(p)) for n, why, p in moved), restored_meta=w.restored_meta)

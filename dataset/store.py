@@ -242,7 +242,8 @@ def write_index(path: str | Path, meta: dict, entries: list[TestEntry],
                 ds.attrs["units"] = unit
 
 
-def _text(raw) -> list[str]:
+def text_values(raw) -> list[str]:
+    """An HDF5 string dataset's values (bytes or str, as h5py returns them) as a list of str."""
     return [x.decode("utf-8") if isinstance(x, bytes) else str(x) for x in raw]
 
 
@@ -255,9 +256,9 @@ def index_stamps(path: str | Path) -> dict[str, FileStamp | None] | None:
     try:
         with h5py.File(path, "r") as f:
             g = f["entry/attempts"]
-            files = _text(g["file"][()])
+            files = text_values(g["file"][()])
             if "sha256" in g and "size_bytes" in g:
-                return dict(zip(files, zip(_text(g["sha256"][()]), (int(n) for n in g["size_bytes"][()]))))
+                return dict(zip(files, zip(text_values(g["sha256"][()]), (int(n) for n in g["size_bytes"][()]))))
             return {name: None for name in files}
     except (OSError, KeyError, ValueError, TypeError):
         return None
@@ -283,7 +284,8 @@ class ScanReport:
     damaged: list[tuple[str, str]]
 
 
-def _size_problem(p: Path, stamp: FileStamp | None) -> str:
+def size_problem(p: Path, stamp: FileStamp | None) -> str:
+    """Why test file ``p`` is not the size its index ``stamp`` recorded, or ``""`` (also without a stamp)."""
     if stamp is None:
         return ""
     size = p.stat().st_size
@@ -307,7 +309,7 @@ def scan_report(path: str | Path) -> ScanReport:
         except DamagedFileError as exc:
             damaged.append((p.name, exc.reason))
             continue
-        why = _size_problem(p, stamps.get(p.name))
+        why = size_problem(p, stamps.get(p.name))
         if why:
             damaged.append((p.name, why))
         else:
@@ -338,7 +340,7 @@ def verify_file(p: Path, stamp: FileStamp | None) -> str:
         return f"cannot be read ({describe_read_error(exc)})"
     if bad:
         return "cannot be read (" + "; ".join(f"dataset {name} {reason}" for name, reason in bad[:3]) + ")"
-    why = _size_problem(p, stamp)
+    why = size_problem(p, stamp)
     if why:
         return why
     if stamp is not None and file_sha256(p) != stamp[0]:
@@ -368,7 +370,7 @@ def damaged_files(path: str | Path, *, verify: bool = False) -> list[tuple[str, 
 def rebuild_index(path: str | Path) -> None:
     """Rebuild the campaign file from its folder (what a writer does after each test)."""
     with CampaignWriter.open(path) as w:
-        w._write_index()
+        w.rebuild_index()
 
 
 class CampaignWriter:
@@ -417,7 +419,7 @@ class CampaignWriter:
         # a damaged file cannot stay among the tests: it would be read as missing, its sample retested under
         # the same attempt number, and the index would lag forever
         for name, why in report.damaged:
-            self._quarantine(name, why)
+            self._move_to_quarantine(name, why)
         self._entries = {e.file_name: e for e in report.entries}
         self._stamps: dict[str, FileStamp] = {}
         for name in self._entries:
@@ -425,9 +427,9 @@ class CampaignWriter:
             # reuse what the index recorded at store time (hashing again would bless a changed file)
             self._stamps[name] = stamp if stamp is not None else stamp_of(self.folder / name)
         if report.damaged or not is_fresh(self.path) or any(v is None for v in listed.values()):
-            self._write_index()
+            self.rebuild_index()
 
-    def _quarantine(self, name: str, why: str) -> None:
+    def _move_to_quarantine(self, name: str, why: str) -> None:
         moved = quarantine(self.folder, name, why)
         self.quarantined.append((name, why, moved))
         log.warning("%s: test file %s is damaged (%s); moved it to %s", self.path, name, why, moved)
@@ -479,11 +481,28 @@ class CampaignWriter:
         """Stored tests (scalars only), by sample then attempt."""
         return sorted(self._entries.values(), key=lambda e: (e.sample_id, e.attempt))
 
+    def test_names(self) -> list[str]:
+        """File names of the stored tests (``S07.1.h5``), sorted."""
+        return sorted(self._entries)
+
+    def quarantine_test(self, name: str, why: str) -> Path:
+        """Take stored test file ``name`` out of the campaign: moved to quarantine with ``why``, never deleted.
+
+        It leaves the writer's entries at once and the index at the next :meth:`rebuild_index` (or test
+        stored); it is listed in :attr:`quarantined`.  Returns where the file went.
+        """
+        if name not in self._entries:
+            raise CampaignError(f"{self.path}: no stored test file {name!r} to quarantine")
+        del self._entries[name]
+        self._stamps.pop(name, None)
+        self._move_to_quarantine(name, why)
+        return self.quarantined[-1][2]
+
     def next_attempt(self, sample_id: str) -> int:
         """The attempt number of the sample's next test: after every stored and every quarantined one, so
         a test id never names two different tests."""
         attempts = [e.attempt for e in self._entries.values() if e.sample_id == sample_id]
-        attempts += [a for s, a in map(_split_test_file, quarantined_names(self.folder)) if s == sample_id]
+        attempts += [a for s, a in map(split_test_file, quarantined_names(self.folder)) if s == sample_id]
         return 1 + max(attempts, default=0)
 
     def add_test(self, entry: TestEntry) -> Path:
@@ -497,16 +516,17 @@ class CampaignWriter:
             stamp = stamp_of(tmp)  # hashed before it becomes a test, from the bytes just written and fsynced
         self._entries[entry.file_name] = read_test(target, arrays=False)
         self._stamps[entry.file_name] = stamp
-        self._write_index()
+        self.rebuild_index()
         return target
 
     def update_meta(self, **changes) -> None:
         """Change campaign metadata (operator, printer, ...) durably."""
         self.meta = {**self.meta, **changes}
         write_text_atomic(self.folder / META_NAME, json.dumps(self.meta, indent=2, sort_keys=True))
-        self._write_index()
+        self.rebuild_index()
 
-    def _write_index(self) -> None:
+    def rebuild_index(self) -> None:
+        """Rewrite the campaign file (the index) from the stored tests and the metadata, atomically."""
         write_index(self.path, self.meta, self.entries(), self._stamps)
 
     def close(self) -> None:
@@ -523,7 +543,7 @@ class CampaignWriter:
         self.close()
 
 
-def _split_test_file(name: str) -> tuple[str, int]:
+def split_test_file(name: str) -> tuple[str, int]:
     """``"S07.2.h5"`` (or a quarantined ``"S07.2.h5.3"``) -> ``("S07", 2)``; ``("", 0)`` for other names."""
     parts = name.split(".")
     if len(parts) >= 3 and parts[2] == "h5" and parts[1].isdigit():
@@ -566,7 +586,7 @@ def load(path: str | Path) -> pd.DataFrame:
         # the fast path: the index only.  Sizes are a free check (the folder is listed anyway) that catches a
         # truncated test file; the index's row stays what was recorded when the test was stored
         _warn_damaged(p, [(name, why) for name, stamp in stamps.items()
-                          if (why := _size_problem(folder / name, stamp))])
+                          if (why := size_problem(folder / name, stamp))])
         try:
             return _read_samples(p, meta)
         except (OSError, KeyError, ValueError) as exc:
@@ -584,7 +604,7 @@ def _read_samples(p: Path, meta: dict) -> pd.DataFrame:
         data = {}
         for name, _, kind in cols:
             raw = g[name][()]
-            data[name] = (pd.Series(_text(raw), dtype="object") if kind == "str"
+            data[name] = (pd.Series(text_values(raw), dtype="object") if kind == "str"
                           else pd.Series(raw, dtype="float64"))
         return pd.DataFrame(data)
 
@@ -654,7 +674,7 @@ def load_test(path: str | Path, test_id: str, *, arrays: bool = True) -> TestEnt
     if target.parent != folder or not target.is_file():
         raise KeyError(f"{p}: no test {test_id!r}")
     entry = read_test(target, arrays=arrays)
-    why = _size_problem(target, (index_stamps(p) or {}).get(target.name))
+    why = size_problem(target, (index_stamps(p) or {}).get(target.name))
     if why:
         raise DamagedFileError(target.name, why)
     return entry
