@@ -16,6 +16,10 @@ from typing import List, Optional
 import typer
 
 from bendlab.commands.common import EXIT_BAD_INPUT, EXIT_DEVICE, EXIT_FAILED, fail, print_json
+from bendlab.console import RichReporter
+
+#: The old name, for callers not yet moved to :class:`bendlab.console.RichReporter`.
+_RichReporter = RichReporter
 
 campaign_app = typer.Typer(help="Plan and run calibration campaigns (bend tests of a set of tubes).",
                            no_args_is_help=True)
@@ -77,49 +81,6 @@ def plan_cmd(
         print_json({"path": str(out), "samples": [asdict(s) for s in plan]})
     else:
         typer.echo(f"wrote {out}: {len(plan)} tubes ({n_d * n_t} on the grid, {n_random} random, seed {seed})")
-
-
-class _RichReporter:
-    """The campaign's progress bar (sample, count, ETA, live phase, last result) and one line per test."""
-
-    def __init__(self, console):
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-        self.console = console
-        self.progress = Progress(TextColumn("[bold]{task.fields[sample]}"), BarColumn(bar_width=16),
-                                 MofNCompleteColumn(), TextColumn("ETA"), TimeRemainingColumn(),
-                                 TextColumn("{task.fields[phase]}"), TextColumn("[dim]last {task.fields[last]}"),
-                                 console=console)
-        self.task = None
-
-    def started(self, *, total: int, done: int) -> None:
-        self.progress.start()
-        self.task = self.progress.add_task("campaign", total=total, completed=done, sample="-", phase="",
-                                           last="-")
-        if done:
-            self.console.print(f"resuming: {done} of {total} samples already done")
-
-    def sample_started(self, sample, attempt: int) -> None:
-        self.progress.update(self.task, sample=sample.sample_id + (f".{attempt}" if attempt > 1 else ""))
-
-    def phase(self, phase: str, force_n: float, position_mm: float) -> None:
-        self.progress.update(self.task, phase=f"{phase[:8]} {force_n:.3f} N")
-
-    def sample_finished(self, entry, *, done: bool) -> None:
-        spec = f"D {entry.diameter_mm:g} t {entry.thickness_mm:g} mm"
-        if entry.status == "ok":
-            last = f"{entry.sample_id} M={entry.metric_per_mm:.5f}"
-            self.console.print(f"{entry.test_id:8s} ok      {spec:18s} M = {entry.metric_per_mm:.6f} 1/mm  "
-                               f"phi = {math.degrees(entry.phi_rad):5.1f} deg  δ = "
-                               f"{entry.deflection_mm:6.2f} mm", highlight=False)
-        else:
-            last = f"{entry.sample_id} {entry.status}"
-            self.console.print(f"[yellow]{entry.test_id:8s} {entry.status:7s}[/yellow] {spec:18s} {entry.reason}",
-                               highlight=False)
-        self.progress.update(self.task, advance=1 if done else 0, last=last, phase="")
-
-    def close(self) -> None:
-        self.progress.stop()
 
 
 def _check_campaign_out(out: Path) -> None:
@@ -185,7 +146,7 @@ def run_cmd(
     from rig.session import RigConnectError
 
     console = Console(stderr=True)
-    reporter = _RichReporter(console)
+    reporter = RichReporter(console)
     stop = threading.Event()
 
     def on_sigint(signum, frame):
