@@ -212,6 +212,42 @@ def design_tube(
     TubeDesign
     """
     target = np.asarray(target_mm, dtype=float)
+    curve = _target_curve(model, target, length_mm=length_mm, length_tolerance=length_tolerance)
+    free, force = float(model.free_length_mm), float(model.force_n)
+    bounds = tuple(float(v) for v in np.broadcast_arrays(*model.thickness_bounds_mm(diameter_mm)))
+    s = np.linspace(0.0, free, n_stations)
+    if method == "load-aware":
+        wall = _load_aware_wall(model, curve, s, diameter_mm=diameter_mm, bounds_mm=bounds)
+    elif method == "paper":
+        wall = _paper_wall(model, curve, s, diameter_mm=diameter_mm, bounds_mm=bounds, n_samples=paper_samples)
+    else:
+        raise ValueError(f"unknown design method {method!r}: use 'paper' or 'load-aware'")
+    predicted, deviation_pct = _predict(model, s, wall.thickness_mm, target, diameter_mm=diameter_mm)
+    return TubeDesign(
+        method=method, diameter_mm=float(diameter_mm), length_mm=float(length_mm),
+        clamp_mm=float(length_mm - free), free_length_mm=free, force_n=force, s_mm=s,
+        thickness_mm=wall.thickness_mm, wanted_thickness_mm=wall.wanted_mm, target_mm=target,
+        predicted_mm=predicted, predicted_max_deviation_pct=deviation_pct,
+        shortfalls=wall.shortfalls, notes=wall.notes,
+    )
+
+
+@dataclass(frozen=True)
+class _Wall:
+    """What a design method gives at the K stations: the wall, the wall it asked for, and its report."""
+
+    thickness_mm: np.ndarray  # (K,) float, mm: inside the printable range
+    wanted_mm: np.ndarray  # (K,) float, mm: before clipping, NaN where no wall gives it
+    shortfalls: list  # of Shortfall
+    notes: list  # of str
+
+
+def _target_curve(model: DesignModel, target, *, length_mm, length_tolerance):
+    """The target (N, 2) mm fitted as a smooth curve, checked against the load case.
+
+    Returns the fitted curve (``design.curves.fit_curve``); ValueError when its arc length is not the model's
+    free length (within ``length_tolerance``, relative) or the free length is not shorter than the tube (mm).
+    """
     curve = fit_curve(target)
     free = float(model.free_length_mm)
     if abs(curve.length_mm - free) > length_tolerance * free:
@@ -221,77 +257,95 @@ def design_tube(
         )
     if free >= length_mm:
         raise ValueError(f"free length {free} mm must be shorter than the tube ({length_mm} mm)")
-    force = float(model.force_n)
-    lo, hi = (float(v) for v in np.broadcast_arrays(*model.thickness_bounds_mm(diameter_mm)))
-    s = np.linspace(0.0, free, n_stations)
-    notes: list[str] = []
-    shortfalls: list[Shortfall] = []
+    return curve
 
-    if method == "load-aware":
-        xy = curve.xy_mm(s)
-        moment = force * (xy[-1, 0] - xy[:, 0])  # N mm, along the target shape
-        kappa = curve.curvature_per_mm(s)
-        determined = moment > DETERMINED_MOMENT_FRAC * moment.max()
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ei_wanted = np.where(kappa > 0, moment / kappa, np.inf)
-        ei_lo, ei_hi = _stiffness(model, diameter_mm, [lo, hi])
-        solved = _solve_wall(model, diameter_mm, np.clip(ei_wanted, ei_lo, ei_hi), lo, hi)
-        outside = (ei_wanted > ei_hi * (1 + OUT_OF_RANGE_FRAC)) | (ei_wanted < ei_lo * (1 - OUT_OF_RANGE_FRAC))
-        wanted = np.where(outside, np.nan, solved)
-        with np.errstate(divide="ignore"):
-            soft_ratio = ei_lo / ei_wanted
-        for kind, bad, ratio in (
-            ("too-stiff", determined & (ei_wanted > ei_hi * (1 + SHORTFALL_FRAC)), ei_wanted / ei_hi),
-            ("too-soft", determined & (ei_wanted < ei_lo * (1 - SHORTFALL_FRAC)), soft_ratio),
-        ):
-            for a, b in _runs(bad):
-                worst = float(np.max(ratio[a:b]))
-                shortfalls.append(Shortfall(kind, float(s[a]), float(s[b - 1]), worst))
-        thickness = np.clip(solved, lo, hi)
-        last = np.flatnonzero(determined)[-1]
-        if last < len(s) - 1:
-            thickness[last + 1:] = thickness[last]
-            notes.append(
-                f"beyond s = {s[last]:.1f} mm the bending moment is under {DETERMINED_MOMENT_FRAC:.0%} of its "
-                f"maximum and the target "
-                f"does not determine the wall; the wall there is held at {thickness[last]:.2f} mm"
-            )
-    elif method == "paper":
-        ss = np.linspace(0.0, free, paper_samples)
-        pts = curve.xy_mm(ss)
-        tangent = np.gradient(pts, ss, axis=0)
-        ang = np.arctan2(tangent[:, 1], tangent[:, 0])
-        i = np.arange(1, paper_samples - 1)
-        phi = np.abs(ang[i + 1] - ang[i - 1])  # the rest pose is straight: its angles are all 0
-        local = np.linalg.norm(pts[i - 1] - pts[i], axis=1) + np.linalg.norm(pts[i] - pts[i + 1], axis=1)
-        metric = np.concatenate([[phi[0] / local[0]], phi / local, [phi[-1] / local[-1]]])
-        m_soft, m_stiff = model.metric_per_mm(np.full(2, diameter_mm), np.array([lo, hi]))
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            t_samples = model.thickness_mm(np.full_like(metric, diameter_mm), metric)
-        # the model's extrapolation warnings become notes: the shortfalls below say where and by how much
-        notes.extend(f"thickness model: {w.message}" for w in caught)
-        outside = (metric > m_soft * (1 + OUT_OF_RANGE_FRAC)) | (metric < m_stiff * (1 - OUT_OF_RANGE_FRAC))
-        wanted_s = np.where(outside, np.nan, t_samples)
-        for kind, bad, ratio in (
-            ("too-stiff", metric < m_stiff * (1 - SHORTFALL_FRAC), m_stiff / np.maximum(metric, 1e-12)),
-            ("too-soft", metric > m_soft * (1 + SHORTFALL_FRAC), metric / m_soft),
-        ):
-            for a, b in _runs(bad):
-                shortfalls.append(Shortfall(kind, float(ss[a]), float(ss[b - 1]), float(np.max(ratio[a:b]))))
-        thickness = np.clip(np.interp(s, ss, t_samples), lo, hi)
-        wanted = np.interp(s, ss, wanted_s)
-    else:
-        raise ValueError(f"unknown design method {method!r}: use 'paper' or 'load-aware'")
 
+def _load_aware_wall(model: DesignModel, curve, s, *, diameter_mm, bounds_mm) -> _Wall:
+    """The load-aware method: EI(s) = m(s) / kappa(s) along the target, solved for the wall point by point.
+
+    Takes the model, the fitted target curve, the stations ``s`` (K,) mm from the clamp, the diameter (mm)
+    and the printable walls (lo, hi) mm at it; returns the :class:`_Wall`, the wall held at its last
+    determined value where the moment no longer determines it (and a note saying so).
+    """
+    lo, hi = bounds_mm
+    xy = curve.xy_mm(s)
+    moment = float(model.force_n) * (xy[-1, 0] - xy[:, 0])  # N mm, along the target shape
+    kappa = curve.curvature_per_mm(s)
+    determined = moment > DETERMINED_MOMENT_FRAC * moment.max()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ei_wanted = np.where(kappa > 0, moment / kappa, np.inf)
+    ei_lo, ei_hi = _stiffness(model, diameter_mm, [lo, hi])
+    solved = _solve_wall(model, diameter_mm, np.clip(ei_wanted, ei_lo, ei_hi), lo, hi)
+    outside = (ei_wanted > ei_hi * (1 + OUT_OF_RANGE_FRAC)) | (ei_wanted < ei_lo * (1 - OUT_OF_RANGE_FRAC))
+    wanted = np.where(outside, np.nan, solved)
+    with np.errstate(divide="ignore"):
+        soft_ratio = ei_lo / ei_wanted
+    shortfalls = []
+    for kind, bad, ratio in (
+        ("too-stiff", determined & (ei_wanted > ei_hi * (1 + SHORTFALL_FRAC)), ei_wanted / ei_hi),
+        ("too-soft", determined & (ei_wanted < ei_lo * (1 - SHORTFALL_FRAC)), soft_ratio),
+    ):
+        for a, b in _runs(bad):
+            worst = float(np.max(ratio[a:b]))
+            shortfalls.append(Shortfall(kind, float(s[a]), float(s[b - 1]), worst))
+    thickness = np.clip(solved, lo, hi)
+    notes = []
+    last = np.flatnonzero(determined)[-1]
+    if last < len(s) - 1:
+        thickness[last + 1:] = thickness[last]
+        notes.append(
+            f"beyond s = {s[last]:.1f} mm the bending moment is under {DETERMINED_MOMENT_FRAC:.0%} of its "
+            f"maximum and the target "
+            f"does not determine the wall; the wall there is held at {thickness[last]:.2f} mm"
+        )
+    return _Wall(thickness, wanted, shortfalls, notes)
+
+
+def _paper_wall(model: DesignModel, curve, s, *, diameter_mm, bounds_mm, n_samples) -> _Wall:
+    """The paper's local method (Eq. 13-14): t_i = t(D, M_i) from the discrete metric at ``n_samples`` samples.
+
+    Takes the model, the fitted target curve, the stations ``s`` (K,) mm, the diameter (mm) and the
+    printable walls (lo, hi) mm; returns the :class:`_Wall` interpolated onto the stations, the model's
+    extrapolation warnings as notes.
+    """
+    lo, hi = bounds_mm
+    ss = np.linspace(0.0, float(model.free_length_mm), n_samples)
+    pts = curve.xy_mm(ss)
+    tangent = np.gradient(pts, ss, axis=0)
+    ang = np.arctan2(tangent[:, 1], tangent[:, 0])
+    i = np.arange(1, n_samples - 1)
+    phi = np.abs(ang[i + 1] - ang[i - 1])  # the rest pose is straight: its angles are all 0
+    local = np.linalg.norm(pts[i - 1] - pts[i], axis=1) + np.linalg.norm(pts[i] - pts[i + 1], axis=1)
+    metric = np.concatenate([[phi[0] / local[0]], phi / local, [phi[-1] / local[-1]]])
+    m_soft, m_stiff = model.metric_per_mm(np.full(2, diameter_mm), np.array([lo, hi]))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        t_samples = model.thickness_mm(np.full_like(metric, diameter_mm), metric)
+    # the model's extrapolation warnings become notes: the shortfalls below say where and by how much
+    notes = [f"thickness model: {w.message}" for w in caught]
+    outside = (metric > m_soft * (1 + OUT_OF_RANGE_FRAC)) | (metric < m_stiff * (1 - OUT_OF_RANGE_FRAC))
+    wanted_s = np.where(outside, np.nan, t_samples)
+    shortfalls = []
+    for kind, bad, ratio in (
+        ("too-stiff", metric < m_stiff * (1 - SHORTFALL_FRAC), m_stiff / np.maximum(metric, 1e-12)),
+        ("too-soft", metric > m_soft * (1 + SHORTFALL_FRAC), metric / m_soft),
+    ):
+        for a, b in _runs(bad):
+            shortfalls.append(Shortfall(kind, float(ss[a]), float(ss[b - 1]), float(np.max(ratio[a:b]))))
+    thickness = np.clip(np.interp(s, ss, t_samples), lo, hi)
+    wanted = np.interp(s, ss, wanted_s)
+    return _Wall(thickness, wanted, shortfalls, notes)
+
+
+def _predict(model: DesignModel, s, thickness, target, *, diameter_mm):
+    """The centerline the printed wall takes under the load (varying-section elastica), and its miss.
+
+    Takes the stations ``s`` (K,) mm, the wall (K,) mm and the target (N, 2) mm; returns the predicted
+    (K, 2) centerline, mm, and max |y_predicted - y_target| in % of the free length.
+    """
+    free = float(model.free_length_mm)
     ei = _stiffness(model, diameter_mm, thickness)
-    shape = shape_varying_section((s, ei), length_mm=free, force_n=force, n_points=n_stations)
+    shape = shape_varying_section((s, ei), length_mm=free, force_n=float(model.force_n), n_points=len(s))
     predicted = shape.points_mm()
     _, dy = y_deviation_mm(predicted, target)
-    return TubeDesign(
-        method=method, diameter_mm=float(diameter_mm), length_mm=float(length_mm),
-        clamp_mm=float(length_mm - free), free_length_mm=free, force_n=force, s_mm=s,
-        thickness_mm=thickness, wanted_thickness_mm=wanted, target_mm=target, predicted_mm=predicted,
-        predicted_max_deviation_pct=float(np.max(np.abs(dy)) / free * 100.0),
-        shortfalls=shortfalls, notes=notes,
-    )
+    return predicted, float(np.max(np.abs(dy)) / free * 100.0)
