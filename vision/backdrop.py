@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from vision.constants import MAD_TO_SIGMA
 from vision.errors import ImageReadError
 
 #: Coarse copies have their longer side near this (px): a tube 6 mm wide on a 150 mm view is still ~20 px.
@@ -156,7 +157,7 @@ def _delta_e(a, b):
 
 def _robust_spread(d):
     """Noise scale of a distance whose bulk is noise (its median, scaled like a standard deviation)."""
-    return float(max(np.percentile(d, 50) * 1.4826, 0.3))
+    return float(max(np.percentile(d, 50) * MAD_TO_SIGMA, 0.3))
 
 
 def _poly_basis(rows, cols, h, w, degree=FIELD_DEGREE):

@@ -23,6 +23,7 @@ import numpy as np
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
 from vision.backdrop import Backdrop, remap_points
+from vision.constants import MAD_TO_SIGMA
 
 STEP_PX = 0.25  # profile sampling step along a line
 #: Gaussian blur (sigma, px) applied before sampling, and the area method's half window, which must span
@@ -88,7 +89,7 @@ class ProfileSampler:
         self._unmix = None
         # pixel noise in g: the spread of the tube's core from point to point (its shading varies slowly)
         g = self.g(tube)
-        self.noise = float(1.4826 * np.nanmedian(np.abs(np.diff(g)))) / np.sqrt(2.0) if g.size > 2 else 0.0
+        self.noise = float(MAD_TO_SIGMA * np.nanmedian(np.abs(np.diff(g)))) / np.sqrt(2.0) if g.size > 2 else 0.0
         if backdrop_points is not None and image.shape[2] == 3:
             self._learn_print(backdrop_points)
 
@@ -436,7 +437,7 @@ def robust_line(points: np.ndarray, *, min_points: int = 5, floor_px: float = 0.
     for _ in range(4):
         c, nn, rms = fit_line(points[keep])
         dist = np.abs((points - c) @ nn)
-        new = dist <= max(3.0 * 1.4826 * float(np.median(dist[keep])), floor_px)
+        new = dist <= max(3.0 * MAD_TO_SIGMA * float(np.median(dist[keep])), floor_px)
         if new.sum() < min_points or np.array_equal(new, keep):
             break
         keep = new

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
+from vision.constants import MAD_TO_SIGMA
 from vision.edges import (STEP_PX, WINDOW_PX, EndFace, ProfileSampler, fit_line, profile_crossings, robust_line,
                           suppress_lines, upward_crossing_near, where_lines)
 
@@ -226,7 +227,7 @@ def _face_from(points, normal_hint, reached, how, *, min_points=5):
         # the jaws, a shadow) would swing a first line fit, so they go before the fit
         along = pts @ normal_hint
         med = float(np.median(along))
-        pts = pts[np.abs(along - med) <= 3.0 * 1.4826 * float(np.median(np.abs(along - med))) + 2.0]
+        pts = pts[np.abs(along - med) <= 3.0 * MAD_TO_SIGMA * float(np.median(np.abs(along - med))) + 2.0]
     fit = robust_line(pts, min_points=min_points)
     if fit is None:
         return None

@@ -32,6 +32,7 @@ from typing import Protocol
 import numpy as np
 
 from vision.backdrop import model_backdrop
+from vision.constants import MAD_TO_SIGMA
 from vision.edges import EndFace, ProfileSampler, fit_line, normal_edges
 from vision.ends import end_tangent, fixture_edge_face, is_square, step_face, tilt_deg
 from vision.errors import (CalibrationError, CalibrationMismatchError, CutOffError, EndFaceError, FitError,
@@ -84,8 +85,6 @@ REFERENCE_SIGMA_RAD = float(np.deg2rad(0.05))
 # The stages' own tolerances.  Lengths given in tube radii (``half``) scale with the tube's size in the photo;
 # the px terms keep a small tube's figures above the blur.
 
-#: A normal distribution's standard deviation per median absolute deviation: robust spreads are MAD * this.
-MAD_TO_SIGMA = 1.4826
 #: After the flat field the backdrop reads 1 nearly everywhere; an edge whose outside level is further than
 #: this from the smooth backdrop has another object beside it (platform, jaws, ruler) whose blur biases it.
 BACKDROP_LEVEL_TOLERANCE = 0.1

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.polynomial import chebyshev as C
 
+from vision.constants import MAD_TO_SIGMA
 from vision.errors import FitError
 
 _GRID = 1025  # integration nodes along the curve
@@ -152,7 +153,7 @@ def _solve(points, v, c0, length, coef, q0, n0, q1, n1, huber, iters=40, priors=
     x = np.concatenate([c0, [length], coef])
     j_p, t_p = _prior_rows(priors, k)
     v, r, jac, e, j_e = _evaluate(points, v, x[:2], x[2], x[3:], basis, q0, n0, q1, n1)
-    cut = max(huber, 2.5 * 1.4826 * float(np.median(np.abs(r))))
+    cut = max(huber, 2.5 * MAD_TO_SIGMA * float(np.median(np.abs(r))))
     cost = _huber_cost(r, e, cut, wc) + float(np.sum((j_p @ x - t_p) ** 2))
     lam = 1e-4
     for it in range(iters):
