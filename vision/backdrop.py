@@ -27,6 +27,12 @@ FIELD_DEGREE = 4
 #: Backdrop levels are kept above this fraction of full scale: photo / backdrop ratios stay finite on a black
 #: backdrop (5 counts of 8 bits).
 FIELD_FLOOR = 0.02
+#: A pixel differs from the backdrop when its distance to it exceeds this many sigmas of the backdrop's own
+#: noise plus :data:`FOREGROUND_MARGIN_DE`, and at least :data:`FOREGROUND_MIN_DE` (Delta E; about 2.3 is
+#: just noticeable side by side): the noise alone stays below, and so does a very clean photo's faint shading.
+FOREGROUND_NOISE_SIGMAS = 4.0
+FOREGROUND_MARGIN_DE = 2.0
+FOREGROUND_MIN_DE = 6.0
 
 
 @dataclass(frozen=True)
@@ -145,10 +151,16 @@ def model_backdrop(image: np.ndarray, *, background: np.ndarray | None = None) -
         # divided by that cable would read as backdrop
         dist = _delta_e(lab, empty_lab)
         field, bg_dist, bg_noise = _fit_field(empty, empty_lab)
-        static = bg_dist > max(4.0 * bg_noise + 2.0, 6.0)
+        static = bg_dist > foreground_threshold(bg_noise)
         return Backdrop(factor, coarse, field, dist, _robust_spread(dist), True, static)
     field, dist, noise = _fit_field(coarse, lab)
     return Backdrop(factor, coarse, field, dist, noise, False)
+
+
+def foreground_threshold(noise: float) -> float:
+    """Distance to the backdrop (Delta E) above which a pixel is something else, given the backdrop's noise
+    (Delta E, one robust sigma)."""
+    return max(FOREGROUND_NOISE_SIGMAS * noise + FOREGROUND_MARGIN_DE, FOREGROUND_MIN_DE)
 
 
 def _delta_e(a, b):

@@ -33,7 +33,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 from skimage.morphology import skeletonize
 
-from vision.backdrop import Backdrop, remap_points, to_lab
+from vision.backdrop import Backdrop, foreground_threshold, remap_points, to_lab
 from vision.errors import CutOffError, MultipleObjectsError, NoTubeError, TipCutOffError
 
 log = logging.getLogger(__name__)
@@ -129,7 +129,7 @@ class _Candidate:
 
 def foreground(backdrop: Backdrop) -> np.ndarray:
     """(h, w) bool: coarse pixels that differ from the backdrop, thin lines removed, narrow gaps closed."""
-    thr = max(4.0 * backdrop.noise + 2.0, 6.0)
+    thr = foreground_threshold(backdrop.noise)
     fg = (backdrop.distance > thr).astype(np.uint8)
     # open first (a grid's or a mat's lines up to 4 coarse px, specks), then close gaps up to about 6 coarse
     # px: the line of a glossy tube's highlight, which has nearly the backdrop's colour and would split the
