@@ -25,6 +25,10 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import splu
 
+#: Cotangent weights count as negative (the mesh is not intrinsic-Delaunay there) only below minus this:
+#: weights that are zero in exact arithmetic come out as rounding noise of either sign.
+_NEGATIVE_WEIGHT_TOL = 1e-12
+
 
 class ThicknessModel(Protocol):
     """What the field needs from a thickness model (``design.models``)."""
@@ -159,7 +163,7 @@ class ThicknessField:
         L, _, _ = igl.intrinsic_delaunay_cotmatrix(V, F)
         L = sp.csr_matrix(L)
         off = L - sp.diags(L.diagonal())
-        self.negative_weights = int((off.data < -1e-12).sum() // 2)
+        self.negative_weights = int((off.data < -_NEGATIVE_WEIGHT_TOL).sum() // 2)
         fixed = np.unique(np.concatenate(sections.vertex_ids)) if sections.vertex_ids else np.zeros(0, int)
         if len(fixed) == 0:
             raise ValueError("no section touched the surface: nothing to interpolate from")

@@ -39,10 +39,40 @@ import igl
 import numpy as np
 import trimesh
 
+from design.tolerances import DEGENERATE_AREA_REL, NORM_FLOOR, ZERO_NUDGE_REL
+
 log = logging.getLogger(__name__)
 
 _SQRT3 = float(np.sqrt(3.0))
-_KEPT, _NEG, _POS = 2, -1, 1
+_KEPT, _NEG, _POS = 2, -1, 1  # band states of a block or node: d_s may change sign in it / all < 0 / all > 0
+
+#: Fewest grid nodes along the longest side: a coarser grid cannot hold two walls of the default two cells
+#: and a void between them.
+MIN_GRID = 8
+#: Block edges (in grid nodes) of the coarse-to-fine band, coarsest first; a level is used only when it is
+#: under half the grid, and single nodes always come last.  Each level refines its kept blocks by 4 or 2.
+_BLOCK_SIZES = (16, 4, 2)
+#: Largest block edge whose band uses the local thickness range (:func:`_local_thickness_range`); coarser
+#: blocks, far from the wall, use the global range.
+_LOCAL_MAX_BLOCK = 4
+#: Distance batches of at least this many points are split over threads; smaller ones are not worth it.
+_THREAD_MIN_POINTS = 20000
+#: At most this many threads for distance queries (libigl releases the GIL), so hollowing leaves cores to
+#: the rest of a shared machine.
+_MAX_THREADS = 4
+#: A barycentric coordinate under this counts as zero: the closest point then lies on an edge (one zero) or
+#: a corner (two), whose pseudonormal gives the sign; libigl's closest points on an edge carry coordinates
+#: of rounding size, not exact zeros.
+_BARY_FEATURE_TOL = 1e-7
+#: With walls thicker than this many cells every point of a sign-change edge lies inside the mesh, so d_s
+#: on the edges needs no sign test; the extra 1 % covers rounding of the node positions.
+_INSIDE_EDGE_WALL_CELLS = 1.01
+#: Edge roots are kept this fraction of an edge off the grid nodes: where the surface passes (almost)
+#: through a node, the roots on its incident edges would otherwise give triangles of near-zero area.
+_NODE_CLEARANCE = 1e-3
+#: Cap on the Illinois iterations per edge; false position converges superlinearly (order about 1.44),
+#: so a one-cell bracket reaches the default 1e-2-cell tolerance long before it.
+_ROOT_MAX_ITER = 40
 
 
 class HollowError(ValueError):
@@ -112,7 +142,7 @@ class WallSurface:
 
         # pseudonormals (Baerentzen & Aanaes): face, angle-weighted vertex, and edge (sum of the two faces)
         fn = np.cross(self.V[self.F[:, 1]] - self.V[self.F[:, 0]], self.V[self.F[:, 2]] - self.V[self.F[:, 0]])
-        self._fn = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+        self._fn = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), NORM_FLOOR)
         self._vn = igl.per_vertex_normals(self.V, self.F, igl.PER_VERTEX_NORMALS_WEIGHTING_TYPE_ANGLE, self._fn)
         tt = np.asarray(igl.triangle_triangle_adjacency(self.F)[0])
         # igl's edge j of a face runs from corner j to j+1; store it by the opposite corner (j + 2) % 3
@@ -121,8 +151,8 @@ class WallSurface:
 
     def _closest(self, points):
         """Squared distance, closest face and point; large batches split over threads (libigl drops the GIL)."""
-        n_workers = min(4, os.cpu_count() or 1)
-        if len(points) < 20000 or n_workers == 1:
+        n_workers = min(_MAX_THREADS, os.cpu_count() or 1)
+        if len(points) < _THREAD_MIN_POINTS or n_workers == 1:
             return self._tree.squared_distance(self.V, self.F, points)
         chunks = np.array_split(points, n_workers)
         with ThreadPoolExecutor(n_workers) as pool:
@@ -146,7 +176,7 @@ class WallSurface:
         tri = self.V[self.F[i]]
         bary = _barycentric(c, tri[:, 0], tri[:, 1], tri[:, 2])
         # feature of the closest point: face interior, an edge (one zero coordinate) or a corner (two)
-        zero = bary < 1e-7
+        zero = bary < _BARY_FEATURE_TOL
         nz = zero.sum(axis=1)
         n = self._fn[i].copy()
         e = nz == 1
@@ -198,9 +228,6 @@ def _barycentric(p, a, b, c):
     w = (d00 * d21 - d01 * d20) / den
     bary = np.stack([1.0 - v - w, v, w], axis=1)
     return np.clip(bary, 0.0, 1.0) / np.clip(bary, 0.0, 1.0).sum(axis=1, keepdims=True)
-
-
-_LOCAL_MAX_BLOCK = 4
 
 
 def _local_thickness_range(surf, lo_corner, h, t_max, delta):
@@ -427,8 +454,8 @@ def _setup(mesh, thickness, *, grid):
     surf = WallSurface(mesh.vertices, mesh.faces, _vertex_thickness(mesh, thickness))
     lo_corner = surf.V.min(axis=0)
     extent = surf.V.max(axis=0) - lo_corner
-    if grid < 8:
-        raise HollowError(f"grid must be >= 8 nodes, got {grid}")
+    if grid < MIN_GRID:
+        raise HollowError(f"grid must be >= {MIN_GRID} nodes, got {grid}")
     h = float(extent.max()) / (grid - 1)
     dims = np.ceil(extent / h).astype(np.int64) + 1
     return surf, _Grid(grid=int(grid), lo_mm=lo_corner, cell_mm=h, dims=dims, longest_mm=float(extent.max()))
@@ -459,7 +486,7 @@ def _thin_walls(surf, g, *, min_wall_cells, thin_wall):
 def _band(surf, g):
     """Stage 1, the coarse-to-fine band: find the grid nodes where d_s may change sign.
 
-    Blocks of 16, 4 and 2 nodes, then single nodes, are tested with the exact d at their centre; a
+    Blocks of ``_BLOCK_SIZES`` nodes, then single nodes, are tested with the exact d at their centre; a
     block whose [d - r, d + r] (r its half-diagonal, mm) is clear of the band [-t_max - delta, -t_min +
     delta] (delta half a cell diagonal; near the wall the local thickness range) is decided for all its
     nodes, the rest are refined.  Takes the :class:`WallSurface` and the :class:`_Grid`; returns the
@@ -469,7 +496,7 @@ def _band(surf, g):
     t_min, t_max = float(surf.t.min()), float(surf.t.max())
     delta = 0.5 * _SQRT3 * h
     band_lo, band_hi = -t_max - delta, -t_min + delta
-    sizes = [b for b in (16, 4, 2) if b < g.grid // 2] + [1]
+    sizes = [b for b in _BLOCK_SIZES if b < g.grid // 2] + [1]
     states = []  # per level: (block size, dense int8 state array)
     parent_r = np.inf
     cand = None  # integer block coordinates at the current level
@@ -569,7 +596,7 @@ def _edge_roots(surf, g, cells, e2v, *, tol_cells):
 
     Takes the :class:`WallSurface`, the :class:`_Grid`, the :class:`_Cells` and marching cubes' edge map
     (edge key lo | hi << 32 over the cells' nodes -> output vertex); returns the (N, 3) float vertices, mm,
-    found by Illinois false position to ``tol_cells`` cells and kept a thousandth of an edge off the nodes.
+    found by Illinois false position to ``tol_cells`` cells and kept ``_NODE_CLEARANCE`` off the nodes.
     """
     gv, s_used = cells.points_mm, cells.values
     keys = np.fromiter(e2v.keys(), dtype=np.int64, count=len(e2v))
@@ -579,7 +606,7 @@ def _edge_roots(surf, g, cells, e2v, *, tol_cells):
     fa, fb = s_used[ea].copy(), s_used[eb].copy()
     need = ~cells.exact
     # with walls over a cell, every point of a crossing edge lies inside the mesh: no sign test needed
-    if float(surf.t.min()) > 1.01 * g.cell_mm:
+    if float(surf.t.min()) > _INSIDE_EDGE_WALL_CELLS * g.cell_mm:
         f_edge = surf.shifted_inside
     else:
         def f_edge(p):
@@ -614,13 +641,14 @@ def _report(surf, g, cells, inner, volumes, thin_report):
     """The report's grid, size and volume figures (JSON-ready; mm, mm^3) before the checks."""
     vol_outer, vol_inner = volumes
     faces = inner.faces
+    n_components = int(igl.facet_components(np.ascontiguousarray(faces, dtype=np.int64))[0]) if len(faces) else 0
     return {
         "grid": g.grid, "cell_mm": g.cell_mm, "grid_dims": g.dims.tolist(),
         "thickness_mm": {"min": float(surf.t.min()), "max": float(surf.t.max())},
         "distance_queries": int(surf.n_queries), "band_nodes": cells.band_nodes,
         "sign_change_cells": int(len(cells.corners)),
         "outer_faces": int(len(surf.F)), "inner_faces": int(len(faces)),
-        "inner_components": int(igl.facet_components(np.ascontiguousarray(faces, dtype=np.int64))[0]) if len(faces) else 0,
+        "inner_components": n_components,
         "volume_outer_mm3": vol_outer, "volume_material_mm3": vol_outer + vol_inner,
         "thin_wall": thin_report,
     }
@@ -669,11 +697,11 @@ def _node_values(ids, node_ids, node_ds, node_state, states, dims, h):
     if np.isnan(out).any():  # cannot happen by construction: every node lies in a decided block
         raise RuntimeError("internal error: grid node with no decided sign")
     # an exact zero would put a vertex on a node (degenerate triangles): nudge it to the positive side
-    out[out == 0] = 1e-12 * h
+    out[out == 0] = ZERO_NUDGE_REL * h
     return out
 
 
-def _illinois(f, pa, pb, fa, fb, *, tol, max_iter=40):
+def _illinois(f, pa, pb, fa, fb, *, tol, max_iter=_ROOT_MAX_ITER):
     """Root of d_s on segments pa->pb with f(pa) fa, f(pb) fb of opposite signs; returns s in (0, 1).
 
     Illinois false position: the bracket always holds the root; a segment is done when the bracket is
@@ -710,9 +738,7 @@ def _illinois(f, pa, pb, fa, fb, *, tol, max_iter=40):
         side[ir] = -1
         done = (b[idx] - a[idx] < tol) | (np.abs(fx) < tol * slope)
         active[idx[done]] = False
-    # keep vertices a thousandth of a cell off the grid nodes: where the surface passes (almost) through a
-    # node, its incident edges' roots would otherwise give triangles of near-zero area
-    return np.clip(s, 1e-3, 1 - 1e-3)
+    return np.clip(s, _NODE_CLEARANCE, 1 - _NODE_CLEARANCE)
 
 
 def check_hollow(result: HollowResult, surface: WallSurface, *, sample_points=20000, seed=0) -> dict:
@@ -760,7 +786,7 @@ def _check(result, inner, surf, h, n_samples, seed):
     scale = float(np.ptp(V, axis=0).max())
     area2 = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
     rep = {
-        "degenerate_faces": int((area2 <= 1e-14 * scale * scale).sum()),
+        "degenerate_faces": int((area2 <= DEGENERATE_AREA_REL * scale * scale).sum()),
         "watertight": bool(result.is_watertight),
         "winding_consistent": bool(result.is_winding_consistent),
         "inner_watertight": bool(inner.is_watertight),

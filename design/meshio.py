@@ -20,6 +20,8 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from design.tolerances import DEGENERATE_AREA_REL
+
 log = logging.getLogger(__name__)
 
 FORMATS = (".stl", ".obj", ".ply", ".off", ".3mf")
@@ -89,7 +91,7 @@ def inspect_mesh(mesh, *, max_ids=5) -> dict:
     scale = float(np.ptp(V, axis=0).max()) or 1.0
     area2 = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
     repeated = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
-    degenerate = np.flatnonzero(repeated | (area2 <= 1e-14 * scale * scale))
+    degenerate = np.flatnonzero(repeated | (area2 <= DEGENERATE_AREA_REL * scale * scale))
     if len(degenerate):
         problems["degenerate_faces"] = {"count": int(len(degenerate)), "face_ids": degenerate[:max_ids].tolist()}
     # edges: each undirected edge must be used by exactly two faces, once in each direction

@@ -14,6 +14,12 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from design.tolerances import NORM_FLOOR, ZERO_NUDGE_REL
+
+#: A candidate bend direction (world -z or -y with its part along the axis removed) shorter than this is
+#: taken as parallel to the unit axis: its direction would be rounding noise, so the next one is tried.
+_PARALLEL_TOL = 1e-6
+
 
 @dataclass(frozen=True)
 class Section:
@@ -71,7 +77,7 @@ def plane_segments(vertices, faces, *, origin, normal, face_normals=None):
     n = np.asarray(normal, float) / np.linalg.norm(normal)
     h = (V - np.asarray(origin, float)) @ n
     span = np.ptp(h) if len(h) else 1.0
-    h = np.where(h == 0, 1e-12 * span, h)  # a vertex exactly on the plane: move it off, consistently
+    h = np.where(h == 0, ZERO_NUDGE_REL * span, h)  # a vertex exactly on the plane: move it off, consistently
     pos = h[F] > 0
     cnt = pos.sum(axis=1)
     fi = np.flatnonzero((cnt == 1) | (cnt == 2))
@@ -120,7 +126,7 @@ def _loops(keys):
 def _point_segment_distance(p, seg):
     a, b = seg[:, 0], seg[:, 1]
     ab = b - a
-    s = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0, 1)
+    s = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), NORM_FLOOR), 0, 1)
     return np.linalg.norm(a + s[:, None] * ab - p, axis=1)
 
 
@@ -177,7 +183,7 @@ def _default_bend_direction(axis):
     """Unit vector perpendicular to the axis, toward world -z (the rig loads vertically), else -y."""
     for g in (np.array([0.0, 0.0, -1.0]), np.array([0.0, -1.0, 0.0])):
         w = g - (g @ axis) * axis
-        if np.linalg.norm(w) > 1e-6:
+        if np.linalg.norm(w) > _PARALLEL_TOL:
             return w / np.linalg.norm(w)
     raise AssertionError("unreachable")
 

@@ -29,6 +29,14 @@ import numpy as np
 SCHEMA = "bendlab.skeleton/1"
 TARGET_SCHEMA = "bendlab.skeleton-target/1"
 
+#: Fewest samples on a branch: its tangents (the cross-section normals) come from central differences,
+#: which need a point on each side of an inner sample.
+MIN_BRANCH_SAMPLES = 3
+#: Graph degree of a junction: a leaf chain is a spur candidate only when it hangs from a node where at
+#: least this many chains meet (a chain's end of degree 2 is no junction, and pruning there would shorten
+#: the limb itself).
+_JUNCTION_DEGREE = 3
+
 
 class SkeletonError(ValueError):
     """A skeleton or target file is unusable (message names the file, key and what to do)."""
@@ -111,7 +119,8 @@ def skeletonize(mesh, *, samples=60, prune_ratio=2.0, smooth_iterations=5) -> Sk
     mesh : trimesh.Trimesh
         Closed, checked mesh (``design.meshio.load_mesh``), mm.
     samples : int
-        Total number of sample points, shared among branches by length (at least 3 per branch).
+        Total number of sample points, shared among branches by length (at least ``MIN_BRANCH_SAMPLES``
+        per branch).
     prune_ratio : float
         Leaf branches shorter than this times the local radius (distance from the junction to the
         surface) are spurs and removed.
@@ -156,7 +165,7 @@ def skeletonize(mesh, *, samples=60, prune_ratio=2.0, smooth_iterations=5) -> Sk
             if not ((da == 1) ^ (db == 1)):
                 continue  # prune only leaf branches hanging from a junction
             junction = b if da == 1 else a
-            if len(adj[junction]) < 3:
+            if len(adj[junction]) < _JUNCTION_DEGREE:
                 continue
             length = np.linalg.norm(np.diff(pos[ch], axis=0), axis=1).sum()
             if length < prune_ratio * radii[junction]:
@@ -177,7 +186,7 @@ def skeletonize(mesh, *, samples=60, prune_ratio=2.0, smooth_iterations=5) -> Sk
         if len(adj[ch[0]]) == 1 and len(adj[ch[-1]]) != 1:
             ch = ch[::-1]  # limbs run from the body (junction) to the tip
         p = _smooth(pos[ch], smooth_iterations)
-        n = max(3, int(round(samples * lengths[ci] / total)))
+        n = max(MIN_BRANCH_SAMPLES, int(round(samples * lengths[ci] / total)))
         pts = _resample(p, n)
         tan = np.gradient(pts, axis=0)
         tan /= np.linalg.norm(tan, axis=1, keepdims=True)

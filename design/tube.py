@@ -41,6 +41,13 @@ DETERMINED_MOMENT_FRAC = 0.03
 SHORTFALL_FRAC = 0.01
 #: Asks beyond the range by more than this (relative) get NaN as their wanted wall (no wall gives them).
 OUT_OF_RANGE_FRAC = 1e-4
+#: Bisection steps of the wall solve: each halves the bracket, so 50 take the printable range (a few mm)
+#: below 1e-14 mm, under float64's resolution of a wall; stiffness is monotonic in the wall, so no other
+#: stopping test is needed.
+_WALL_BISECTION_STEPS = 50
+#: Floor of the paper's metric M (rad/mm) in the too-stiff ratio: a straight stretch of the target has
+#: M = 0 and asks for an infinitely stiff tube; the floor keeps its ratio finite (and enormous).
+_METRIC_FLOOR_PER_MM = 1e-12
 
 
 class DesignModel(Protocol):
@@ -168,7 +175,7 @@ def _solve_wall(model: DesignModel, diameter_mm: float, ei_wanted, lo: float, hi
     """Bisection for t in [lo, hi] with E(D, t) I(D, t) = EI wanted (stiffness grows with the wall)."""
     a = np.full_like(ei_wanted, lo)
     b = np.full_like(ei_wanted, hi)
-    for _ in range(50):
+    for _ in range(_WALL_BISECTION_STEPS):
         mid = (a + b) / 2
         below = _stiffness(model, diameter_mm, mid) < ei_wanted
         a = np.where(below, mid, a)
@@ -327,7 +334,7 @@ def _paper_wall(model: DesignModel, curve, s, *, diameter_mm, bounds_mm, n_sampl
     wanted_s = np.where(outside, np.nan, t_samples)
     shortfalls = []
     for kind, bad, ratio in (
-        ("too-stiff", metric < m_stiff * (1 - SHORTFALL_FRAC), m_stiff / np.maximum(metric, 1e-12)),
+        ("too-stiff", metric < m_stiff * (1 - SHORTFALL_FRAC), m_stiff / np.maximum(metric, _METRIC_FLOOR_PER_MM)),
         ("too-soft", metric > m_soft * (1 + SHORTFALL_FRAC), metric / m_soft),
     ):
         for a, b in _runs(bad):
