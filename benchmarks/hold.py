@@ -21,7 +21,7 @@ import numpy as np
 import mechanics
 from rig.config import load_rig_config
 from rig.procedure import run_bend_test
-from rig.session import open_rig
+from rig.launch import open_rig
 
 ROOT = Path(__file__).resolve().parents[1]
 

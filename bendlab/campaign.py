@@ -522,7 +522,7 @@ def run_campaign(plan: list[PlannedSample], *, rig_config, out: str | Path, on_f
     """
     import mechanics
     from rig.procedure import run_bend_test
-    from rig.session import open_rig
+    from rig.launch import open_rig
 
     if on_failure == "ask" and ask is None:
         raise ValueError("on_failure='ask' needs an ask callback (or choose retry or skip)")
@@ -622,8 +622,8 @@ def _one_test(session, sample: PlannedSample, attempt: int, *, stop, reporter, i
     started = recordkit.utc_now()
     try:
         tube = mechanics.Tube.uniform(sample.diameter_mm, sample.thickness_mm, sample.length_mm)
-        if session.sim is not None:
-            session.sim.load_specimen(tube, sample_id=sample.sample_id)
+        if session.specimen_loader is not None:  # the simulator loads it
+            session.specimen_loader.load_specimen(tube, sample_id=sample.sample_id)
         elif insert is not None:
             insert(sample)
     # EOFError and KeyboardInterrupt: an ``insert`` that reads stdin itself, without OperatorAbort
@@ -641,7 +641,7 @@ def _one_test(session, sample: PlannedSample, attempt: int, *, stop, reporter, i
         log.exception("test %s.%d failed", sample.sample_id, attempt)
         return failed_entry(sample, attempt, f"{type(exc).__name__}: {exc}", started_at=started,
                             clamp_length_mm=session.config.vise.clamp_length_mm), ""
-    truth = session.sim.truth() if session.sim is not None else None
+    truth = session.truth()
     interrupted = stop.is_set() and record.status != "ok"
     fault = record.reason if getattr(record, "abort_kind", None) in SETUP_FAULTS else ""
     measurement, failure = None, ""

@@ -56,7 +56,7 @@ def run_demo(out, *, seed: int = 1, grid: int = 256, quiet: bool = False, rig_pa
     from design.tube import design_tube
     from rig.config import load_rig_config
     from rig.procedure import run_bend_test
-    from rig.session import open_rig
+    from rig.launch import open_rig
 
     con = _console(quiet)
     t_start = time.monotonic()
@@ -155,7 +155,7 @@ def _designed_tube(session, model, pts, method, folder, tag, *, grid, design_tub
     doc = des.to_json_dict() | {"model": {"method": model.method}, "mesh": {"path": "tube.stl"}}
     (folder / "design.json").write_text(json.dumps(doc, indent=1, default=float))
     part = tube_from_part(mesh, length_mm=des.length_mm)
-    session.sim.load_specimen(part, sample_id=tag)
+    session.specimen_loader.load_specimen(part, sample_id=tag)  # the demo's rig is simulated (checked above)
     record = run_bend_test(session, part, capture=lambda s: s.camera.capture())
     row = {
         "tube": tag, "method": method, "bend_status": record.status, "bend_reason": record.reason,

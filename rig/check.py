@@ -13,8 +13,9 @@ Steps, in order (each runs even when an earlier one failed, so one run shows eve
 7. ``ceiling``: an approach into a stiff specimen stops at the force ceiling (|F|) and retracts: the bend
    test's own safety path (:func:`rig.procedure.run_bend_test` with contact detection out of reach).
 
-Who presses the platform and clamps the stiff specimen is an :class:`Operator`: :class:`SimOperator` does
-both in the simulated world; the CLI's console operator asks the technician.
+Who presses the platform and clamps the stiff specimen is an :class:`Operator`: the simulated rig's session
+carries one that does both in the simulated world (``session.bench_operator``, a
+``rig.sim.operator.SimOperator``); the CLI's console operator asks the technician.
 """
 
 from __future__ import annotations
@@ -80,22 +81,6 @@ class Operator(Protocol):
 
     def stiff_specimen(self) -> "mechanics.Tube | None":
         """Have a stiff specimen clamped for the ceiling step; its geometry, or None to skip the step."""
-
-
-class SimOperator:
-    """The simulator's hands: presses the platform with ``press_n`` for ``press_s`` (session s), clamps a
-    solid rod for the ceiling step."""
-
-    def __init__(self, world, *, press_n: float = 0.1, press_s: float = 1.0):
-        self.world, self.press_n, self.press_s = world, press_n, press_s
-
-    def press_platform(self, timeout_s: float) -> None:
-        self.world.press(self.press_n, duration_s=self.press_s)
-
-    def stiff_specimen(self):
-        tube = mechanics.Tube.uniform(*STIFF_SPECIMEN_MM)
-        self.world.load_specimen(tube, sample_id="rig-check stiff rod")
-        return tube
 
 
 class _Checks:
@@ -286,7 +271,7 @@ def run_checks(session, *, operator: Operator, press_timeout_s: float = 30.0, re
     ----------
     session : RigSession
     operator : Operator
-        Presses the platform and clamps the stiff specimen (:class:`SimOperator` in simulation).
+        Presses the platform and clamps the stiff specimen (``session.bench_operator`` in simulation).
     press_timeout_s, release_timeout_s : float, s (session clock)
         How long to wait for the press, and for the reading to come back after it.
     on_step : callable (CheckStep), optional

@@ -283,8 +283,7 @@ class _Run:
         self.loop_rate = cycles / max(self.now() - t_loop0, 1e-9)
         self.deflection = float(self.backlash.carriage_mm - contact)
         self.position = float(self.motor_mm)
-        if self.s.sim is not None:
-            self.sim_truth = self.s.sim.truth()
+        self.sim_truth = self.s.truth()
         self.event(f"hold accepted: mean {self.hold_stats.mean_n:.5f} N, deflection {self.deflection:.3f} mm")
         if self.capture is not None:
             self.set_phase("capture")
@@ -351,9 +350,10 @@ def run_bend_test(session, tube, *, hold: HoldConfig | None = None, procedure: P
     Parameters
     ----------
     session : RigSession
-        From :func:`rig.session.open_rig`.
+        From :func:`rig.launch.open_rig`.
     tube : mechanics.Tube
-        The specimen in the vise (in simulation it is loaded into the world unless it already is).
+        The specimen in the vise (a session with a ``specimen_loader``, the simulator's, has it loaded
+        unless it already is).
     hold : HoldConfig, optional
         Overrides ``config.hold``.
     procedure : ProcedureConfig, optional
@@ -370,8 +370,9 @@ def run_bend_test(session, tube, *, hold: HoldConfig | None = None, procedure: P
     BendRecord
     """
     cfg = session.config
-    if session.sim is not None and session.sim.tube is not tube:
-        session.sim.load_specimen(tube)
+    loader = session.specimen_loader
+    if loader is not None and loader.tube is not tube:
+        loader.load_specimen(tube)
     started = utc_now(timespec="milliseconds")
     run = _Run(session, tube, hold, progress, capture, stop, procedure)
     status, reason, kind = "ok", "hold complete", None
@@ -394,8 +395,8 @@ def run_bend_test(session, tube, *, hold: HoldConfig | None = None, procedure: P
     finally:
         if status != "ok":
             run.retract_after_abort()
-        if session.sim is not None and run.sim_truth is None:
-            run.sim_truth = session.sim.truth()  # the state the test ended in
+        if run.sim_truth is None:
+            run.sim_truth = session.truth()  # the state the test ended in (None on a real rig)
     free_len = float(tube.length_mm - cfg.vise.clamp_length_mm)
     free = tube.free_part(cfg.vise.clamp_length_mm)
     specimen = {
@@ -403,7 +404,7 @@ def run_bend_test(session, tube, *, hold: HoldConfig | None = None, procedure: P
         "thickness_mm": None if tube.thickness_mm is None else float(np.median(free.thickness_mm)),
         "length_mm": float(tube.length_mm),
         "free_length_mm": free_len,
-        "sample_id": None if session.sim is None else session.sim.sample_id,
+        "sample_id": None if loader is None else loader.sample_id,
     }
     traces = {k: np.asarray(v, dtype=np.int16 if k == "phase" else float) for k, v in run.tr.items()}
     return BendRecord(

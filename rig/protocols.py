@@ -94,3 +94,16 @@ class ForceSensor(Protocol):
     def tare(self) -> None: ...
 
     def close(self) -> None: ...
+
+
+@runtime_checkable
+class SpecimenLoader(Protocol):
+    """Puts a specimen in the rig and says which one is in: on the simulator the world's specimen (the
+    simulator's control channel); a real rig has none (the operator clamps the tube).
+
+    ``tube`` is the ``mechanics.Tube`` in the vise (None before the first), ``sample_id`` its id."""
+
+    tube: object | None
+    sample_id: str | None
+
+    def load_specimen(self, tube, *, sample_id: str | None = None) -> None: ...

@@ -1,22 +1,30 @@
-"""Open a rig: start the simulated devices if the config says so, connect the links and the drivers.
+"""Open a rig session: connect the links and the drivers of the devices a rig config names.
 
-``open_rig(config)`` is a context manager; leaving it stops the axis (best effort), closes every port and
-stops the simulator.  One link per port: devices on the same TCP address or serial line share it (and its
-lock), as devices on one RS-485 bus must.
+``open_session(config)`` is a context manager; leaving it stops the axis (best effort) and closes every port.
+One link per port: devices on the same TCP address or serial line share it (and its lock), as devices on one
+RS-485 bus must.
+
+This is the real rig's path and the core of every rig: it never starts the simulator.  A config with a
+``[sim]`` section is opened by :func:`rig.sim.session.open_simulated_rig`, which starts the simulated devices
+and then calls :func:`open_session` with :class:`RigHooks` (where the devices are served, the simulated
+camera, the simulator's specimen loader and ground truth).  :func:`rig.launch.open_rig` picks one of the two
+from the config; callers use that.
 """
 
 from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from typing import Callable, Mapping
 
 from confkit import ConfigError
+from rig.camera import Camera, CameraConfig, CameraConfigError, CameraError, open_camera
+from rig.clock import WallClock
 from rig.config import LinkConfig, RigConfig
 from rig.drivers.force import AsciiForceGauge, ModbusForceSensor
 from rig.drivers.vise import ModbusVise
 from rig.errors import CommsError, RigError
-from rig.clock import WallClock
-from rig.sim.clock import ScaledClock
+from rig.protocols import Clock, ForceSensor, SpecimenLoader, Vise
 from rig.transport.ascii import AsciiLink
 from rig.transport.modbus import ModbusLink
 
@@ -27,18 +35,76 @@ class RigConnectError(ConfigError, RigError):
     """A configured device cannot be reached; names the config file and the link's key."""
 
 
+@dataclass(frozen=True)
+class RigHooks:
+    """What the backend of a rig adds to its session; the defaults are a real rig's.
+
+    The simulator passes its own (:func:`rig.sim.session.open_simulated_rig`), so that nothing above the
+    session asks whether the rig is simulated: it calls the hooks, or does without when they are None (the
+    way the bend test's ``capture`` hook is injected).
+
+    Attributes
+    ----------
+    links : mapping of section ("vise", "force") to LinkConfig
+        Where a device really is, when not where its config says (the simulator's servers).
+    open_camera : callable (CameraConfig) -> Camera
+        Opens the ``[camera]`` table's camera.
+    specimen_loader : SpecimenLoader, optional
+        Puts the tube in the rig (the simulated world); None on a real rig, where the operator does.
+    truth : callable () -> dict, optional
+        The simulator's ground truth, recorded with a test (``BendRecord.sim``).
+    bench_operator : rig.check.Operator, optional
+        Hands for ``bendlab rig check`` (press the platform, clamp a stiff rod); None: a person.
+    sim : object, optional
+        The simulator's control channel (the ``rig.sim.world.SimWorld``) for tests and simulation tools;
+        client code uses the hooks above, never this.
+    endpoints : mapping of device -> dict
+        Where the simulated devices are served (JSON-ready), for ``session.endpoints()``.
+    close : callable (), optional
+        Called when the session closes, after the links (stops the simulator).
+    """
+
+    links: Mapping[str, LinkConfig] = field(default_factory=dict)
+    open_camera: Callable[[CameraConfig], Camera] = open_camera
+    specimen_loader: SpecimenLoader | None = None
+    truth: Callable[[], dict] | None = None
+    bench_operator: object | None = None
+    sim: object | None = None
+    endpoints: Mapping[str, dict] = field(default_factory=dict)
+    close: Callable[[], None] | None = None
+
+
 @dataclass
 class RigSession:
-    """An open rig.  ``vise`` and ``force`` follow :mod:`rig.protocols`; ``sim`` is the SimWorld or None."""
+    """An open rig: devices typed by :mod:`rig.protocols`, and the hooks of its backend (:class:`RigHooks`).
+
+    ``specimen_loader`` (None on a real rig) puts a tube in the rig, ``truth()`` gives the simulator's ground
+    truth (None on a real rig), ``sim`` is the simulator's control channel for tests (None on a real rig).
+    """
 
     config: RigConfig
-    clock: object
-    vise: ModbusVise
-    force: object
-    camera: object | None = None
-    sim: object | None = None
-    servers: object | None = None
+    clock: Clock
+    vise: Vise
+    force: ForceSensor
+    camera: Camera | None = None
+    hooks: RigHooks = field(default_factory=RigHooks)
     links: dict = field(default_factory=dict)
+
+    @property
+    def specimen_loader(self) -> SpecimenLoader | None:
+        return self.hooks.specimen_loader
+
+    @property
+    def bench_operator(self):
+        return self.hooks.bench_operator
+
+    @property
+    def sim(self):
+        return self.hooks.sim
+
+    def truth(self) -> dict | None:
+        """The simulator's ground truth now (material, geometry, state), or None on a real rig."""
+        return None if self.hooks.truth is None else self.hooks.truth()
 
     @property
     def retries(self) -> int:
@@ -46,7 +112,8 @@ class RigSession:
         return sum(link.retries for link in self.links.values())
 
     def endpoints(self) -> dict:
-        return {} if self.servers is None else {k: e.to_json_dict() for k, e in self.servers.endpoints.items()}
+        """Where the simulated devices are served, by device (empty on a real rig)."""
+        return dict(self.hooks.endpoints)
 
     def close(self) -> None:
         if self.camera is not None:
@@ -56,22 +123,14 @@ class RigSession:
                 log.exception("closing the camera failed")
         for link in self.links.values():
             link.close()
-        if self.servers is not None:
-            self.servers.stop()
+        if self.hooks.close is not None:
+            self.hooks.close()
 
     def __enter__(self) -> "RigSession":
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def _resolve(link: LinkConfig, endpoint) -> LinkConfig:
-    if endpoint is None:
-        return link
-    if endpoint.transport == "tcp":
-        return link.model_copy(update={"host": endpoint.host, "port": endpoint.port})
-    return link.model_copy(update={"url": endpoint.path})
 
 
 def _link_key(link: LinkConfig) -> tuple:
@@ -87,41 +146,36 @@ def _open_link(link: LinkConfig):
                       timeout_s=link.timeout_s, retries=link.retries)
 
 
-def open_rig(config: RigConfig, *, clock=None) -> RigSession:
-    """Connect to the rig described by ``config`` (starting its simulator if it has a ``[sim]`` section).
+def open_session(config: RigConfig, *, clock: Clock | None = None, hooks: RigHooks | None = None) -> RigSession:
+    """Connect to the devices ``config`` names (or ``hooks.links`` moves) and open its camera.
 
     Parameters
     ----------
     config : RigConfig
     clock : Clock, optional
-        Defaults to a ScaledClock at ``sim.time_scale`` for a simulated rig, the wall clock otherwise.
+        The session clock; the wall clock by default.
+    hooks : RigHooks, optional
+        A backend's additions (the simulator's); a real rig's by default.
 
     Raises
     ------
     RigConnectError
         (a ``confkit.ConfigError``) when a device cannot be reached or reports the wrong unit, naming the
         file and key; nothing has moved.
+    confkit.ConfigError
+        A ``[camera]`` table that cannot work.
+    ValueError
+        A simulated rig's config without the simulator's hooks (open it with :func:`rig.launch.open_rig`).
     """
-    if clock is None:
-        clock = ScaledClock(config.sim.time_scale) if config.sim is not None else WallClock()
-    world = servers = None
+    hooks = hooks or RigHooks()
+    if config.sim is not None and hooks.sim is None:
+        raise ValueError(f"{config.source}: a rig config with [sim] is opened by rig.launch.open_rig "
+                         "(the simulator serves its devices)")
+    clock = clock if clock is not None else WallClock()
     links: dict = {}
     try:
-        if config.sim is not None:
-            from rig.sim.servers import SimServers
-            from rig.sim.world import SimWorld
-
-            world = SimWorld(config.sim, steps_per_mm=config.vise.steps_per_mm, clock=clock,
-                             clamp_length_mm=config.vise.clamp_length_mm)
-            servers = SimServers(world, config)
-            try:
-                servers.start()
-            except (ValueError, OSError) as exc:  # a link the simulator cannot serve, a port in use
-                raise RigConnectError(f"{config.source}: key 'sim': cannot start the simulated devices: {exc}",
-                                      path=config.source, key="sim") from None
-        ep = servers.endpoints if servers is not None else {}
-        vlink = _resolve(config.vise.link, ep.get("vise"))
-        flink = _resolve(config.force.link, ep.get("force"))
+        vlink = hooks.links.get("vise", config.vise.link)
+        flink = hooks.links.get("force", config.force.link)
 
         def link_for(section: str, lc: LinkConfig):
             key = _link_key(lc)
@@ -153,24 +207,14 @@ def open_rig(config: RigConfig, *, clock=None) -> RigSession:
             except RigError as exc:
                 raise RigConnectError(f"{config.source}: key '{section}': {exc}", path=config.source,
                                       key=section) from None
-        session = RigSession(config=config, clock=clock, vise=vise, force=force, sim=world, servers=servers,
-                             links=links)
+        session = RigSession(config=config, clock=clock, vise=vise, force=force, hooks=hooks, links=links)
     except BaseException:
         for link in links.values():
             link.close()
-        if servers is not None:
-            servers.stop()
         raise
     if config.camera is not None:
-        from rig.camera import CameraConfigError, CameraError, open_camera  # imported late on purpose
-
         try:
-            if world is not None:
-                from rig.sim.camera import open_rig_camera
-
-                session.camera = open_rig_camera(config.camera, world=world)
-            else:
-                session.camera = open_camera(config.camera)
+            session.camera = hooks.open_camera(config.camera)
         except BaseException as exc:
             session.close()
             # the commands report config errors (exit 2) and devices that do not answer (exit 3) by key

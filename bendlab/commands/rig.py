@@ -80,8 +80,8 @@ def register(app: typer.Typer) -> None:
         on the simulator both happen by themselves.  Exit 0 only when every step passes.
         """
         from confkit import ConfigError
-        from rig.check import SimOperator, failed_to_open, run_checks
-        from rig.session import open_rig
+        from rig.check import failed_to_open, run_checks
+        from rig.launch import open_rig
 
         config = _load(rig, set_)
         try:
@@ -94,7 +94,7 @@ def register(app: typer.Typer) -> None:
                 _print_step(report.steps[0])
             raise typer.Exit(EXIT_DEVICE)
         with session:
-            operator = SimOperator(session.sim) if session.sim is not None else _ConsoleOperator()
+            operator = session.bench_operator or _ConsoleOperator()  # the simulator's hands, or a person
             report = run_checks(session, operator=operator, press_timeout_s=press_timeout_s,
                                 on_step=None if json_out else _print_step)
         if json_out:
@@ -116,21 +116,15 @@ def register(app: typer.Typer) -> None:
         import threading
         import time
 
-        from rig.sim.clock import ScaledClock
-        from rig.sim.servers import SimServers
-        from rig.sim.world import SimWorld
+        from rig.sim.session import start_simulated_devices
 
         config = _load(rig, set_)
         if config.sim is None:
             fail(f"{rig}: key 'sim': missing; `bendlab sim` needs a config whose devices are simulated",
                  EXIT_BAD_INPUT)
-        world = SimWorld(config.sim, steps_per_mm=config.vise.steps_per_mm, clock=ScaledClock(config.sim.time_scale),
-                         clamp_length_mm=config.vise.clamp_length_mm)
         try:
-            servers = SimServers(world, config)
-            servers.start()
-        except (OSError, ValueError) as exc:
-            servers.stop()
+            _world, servers = start_simulated_devices(config)
+        except (OSError, ValueError) as exc:  # nothing is left running
             hint = "; a port in use? (--set vise.link.port=0 picks a free one)" if isinstance(exc, OSError) else ""
             fail(f"{rig}: key 'sim': cannot start the simulated devices ({exc}){hint}", EXIT_DEVICE)
         try:
@@ -171,7 +165,8 @@ def register(app: typer.Typer) -> None:
         import mechanics
         from confkit import ConfigError
         from rig.procedure import run_bend_test
-        from rig.session import RigConnectError, open_rig
+        from rig.launch import open_rig
+        from rig.session import RigConnectError
 
         config = _load(rig, set_)
         try:
@@ -189,8 +184,9 @@ def register(app: typer.Typer) -> None:
         previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
         try:
             with session:
-                if session.sim is not None:
-                    session.sim.load_specimen(tube, sample_id=sample_id or f"D{diameter:g}-t{thickness:g}")
+                if session.specimen_loader is not None:  # the simulator loads it; on a real rig it is clamped
+                    session.specimen_loader.load_specimen(tube,
+                                                          sample_id=sample_id or f"D{diameter:g}-t{thickness:g}")
                 capture = (lambda s: s.camera.capture()) if session.camera is not None else None
                 if json_out:
                     record = run_bend_test(session, tube, capture=capture, stop=stop)

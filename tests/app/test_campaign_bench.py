@@ -68,7 +68,7 @@ def test_campaign_on_a_black_vise_bench(tmp_path):
 
 def test_campaign_with_the_empty_rig_photo_from_the_config(tmp_path):
     """``[camera] background`` relative to the config file, loaded once and given to every measurement."""
-    from rig.session import open_rig
+    from rig.launch import open_rig
 
     styled = [*BASE, 'camera.sim.style.name="mm-grid"']
     with open_rig(load_rig_config(RIG, styled)) as session:  # the empty rig, as this rig's camera sees it

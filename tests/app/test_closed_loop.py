@@ -16,7 +16,7 @@ from bendlab.closed_loop import demo_targets, hollow_design, save_target, tube_f
 from design.tube import design_tube
 from rig.config import load_rig_config
 from rig.procedure import run_bend_test
-from rig.session import open_rig
+from rig.launch import open_rig
 
 RIG = "configs/rig-sim.toml"
 SETS = ["sim.time_scale=20"]

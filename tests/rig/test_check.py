@@ -6,8 +6,9 @@ import pytest
 from typer.testing import CliRunner
 
 from bendlab.cli import app
-from rig.check import STEPS, SimOperator, run_checks
-from rig.session import open_rig
+from rig.check import STEPS, run_checks
+from rig.launch import open_rig
+from rig.sim.operator import SimOperator
 from rig.sim.servers import free_tcp_port
 
 from tests.rig.conftest import CONFIGS, sim_config
@@ -44,7 +45,8 @@ def test_inverted_polarity_fails_its_step_and_exits_1():
 
 def test_az_drive_and_series5_gauge_over_serial_pass():
     with open_rig(sim_config("vise.profile=profiles/vise-az.toml", name="rig-sim-serial.toml")) as s:
-        report = run_checks(s, operator=SimOperator(s.sim))
+        assert isinstance(s.bench_operator, SimOperator)  # the simulated rig brings its own hands
+        report = run_checks(s, operator=s.bench_operator)
     assert report.ok, [(st.name, st.detail) for st in report.steps if not st.ok]
     home = next(st for st in report.steps if st.name == "home")
     assert home.values["home_by"] == "move"
@@ -54,7 +56,7 @@ def test_a_gauge_left_in_peak_mode_fails_the_polarity_step():
     cfg = sim_config("force.profile=profiles/gauge-mark10-series4.toml", "sim.load_cell.gauge_mode=peak",
                      name="rig-sim-serial.toml")
     with open_rig(cfg) as s:
-        report = run_checks(s, operator=SimOperator(s.sim), release_timeout_s=2.0)
+        report = run_checks(s, operator=s.bench_operator, release_timeout_s=2.0)
     step = next(st for st in report.steps if st.name == "polarity")
     assert not step.ok and "holds a peak" in step.detail and not report.ok
 
@@ -64,7 +66,7 @@ def test_an_alarm_and_a_home_outside_the_limits_fail_their_steps():
     with open_rig(cfg) as s:
         s.vise.move_to(-3.0)  # past the drive's hard limit: overtravel alarm
         s.vise.wait_idle()
-        report = run_checks(s, operator=SimOperator(s.sim))
+        report = run_checks(s, operator=s.bench_operator)
     by = {st.name: st for st in report.steps}
     assert not by["status"].ok and "0x66" in by["status"].detail
     assert not by["home"].ok and "travel limits" in by["home"].detail

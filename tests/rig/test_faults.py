@@ -5,7 +5,7 @@ import pytest
 
 import mechanics
 from rig.procedure import run_bend_test
-from rig.session import open_rig
+from rig.launch import open_rig
 
 from tests.rig.conftest import sim_config
 

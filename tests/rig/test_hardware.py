@@ -3,7 +3,7 @@
 import pytest
 
 from rig.config import load_rig_config
-from rig.session import open_rig
+from rig.launch import open_rig
 
 from tests.rig.conftest import CONFIGS
 

@@ -9,7 +9,8 @@ import pytest
 from confkit import ConfigError
 from rig.drivers.force import AsciiForceGauge, parse_gauge_reply
 from rig.errors import CommsError, DeviceExceptionReply, UnitError
-from rig.session import RigConnectError, open_rig
+from rig.launch import open_rig
+from rig.session import RigConnectError
 from rig.sim.servers import free_tcp_port
 from rig.transport.ascii import AsciiLink
 from rig.transport.modbus import ModbusLink

@@ -16,7 +16,7 @@ from rig.config import HoldConfig
 from rig.drivers.registers import Register, decode
 from rig.errors import CommandRefused, TravelLimitError, VerifyError
 from rig.procedure import run_bend_test
-from rig.session import open_rig
+from rig.launch import open_rig
 
 from tests.rig.conftest import sim_config
 

@@ -187,7 +187,7 @@ def test_bend_test_on_the_simulated_rig_captures_a_measurable_photo():
     import mechanics
     from rig.config import load_rig_config
     from rig.procedure import run_bend_test
-    from rig.session import open_rig
+    from rig.launch import open_rig
 
     # a slow simulated clock keeps the control loop's deadlines loose on a busy machine
     cfg = load_rig_config("configs/rig-sim.toml", ['camera.kind="sim"', "hold.dwell_s=1", "sim.time_scale=4"])
