@@ -27,7 +27,8 @@ import numpy as np
 
 import mechanics
 from rig.errors import RigError, TravelLimitError
-from rig.procedure import run_bend_test
+from rig.procedure import (CONTACT_NOISE_SIGMAS, TARE_NOISE_SIGMAS, TARE_ROUNDING_N, TARE_SETTLE_S,
+                           TARE_THRESHOLD_FRAC, run_bend_test)
 
 #: step name -> title, in the order they run
 STEPS = {
@@ -85,18 +86,18 @@ class Operator(Protocol):
 
 class _Checks:
     def __init__(self, session, operator, press_timeout_s, release_timeout_s):
-        self.s, self.op = session, operator
-        self.p = session.config.procedure
+        self.session, self.operator = session, operator
+        self.procedure = session.config.procedure
         self.press_timeout_s, self.release_timeout_s = press_timeout_s, release_timeout_s
         self.noise_n = None
         self.tol_mm = max(2.0 / session.vise.steps_per_mm, 0.005)
 
     # -- helpers -------------------------------------------------------------------------------------------
     def read_n(self) -> float:
-        return self.s.force.read().value
+        return self.session.force.read().value
 
     def sample(self, duration_s: float) -> np.ndarray:
-        clock, period = self.s.clock, self.p.control_period_s
+        clock, period = self.session.clock, self.procedure.control_period_s
         t_end, out = clock.now() + duration_s, []
         while clock.now() < t_end:
             t_next = clock.now() + period
@@ -106,7 +107,7 @@ class _Checks:
 
     def wait_force(self, until, timeout_s: float) -> tuple[bool, float, float]:
         """Read every period until ``until(F)``; (reached, last F, F of largest magnitude seen)."""
-        clock, period = self.s.clock, self.p.control_period_s
+        clock, period = self.session.clock, self.procedure.control_period_s
         t_end, extreme, f = clock.now() + timeout_s, 0.0, float("nan")
         while clock.now() < t_end:
             t_next = clock.now() + period
@@ -118,13 +119,13 @@ class _Checks:
         return False, f, extreme
 
     def move(self, target_mm: float) -> float:
-        v = self.s.vise
-        v.move_to(target_mm, speed_mm_s=self.p.approach_slow_speed_mm_s)
+        v = self.session.vise
+        v.move_to(target_mm, speed_mm_s=self.procedure.approach_slow_speed_mm_s)
         return v.wait_idle(timeout_s=30.0).position_mm
 
     # -- steps ---------------------------------------------------------------------------------------------
     def link(self) -> CheckStep:
-        s, cfg = self.s, self.s.config
+        s, cfg = self.session, self.session.config
         st = s.vise.status()
         unit = s.force.check_unit()
         vp, fp = cfg.vise.profile, cfg.force.profile
@@ -134,7 +135,7 @@ class _Checks:
                          {"vise_profile": vp.name, "force_profile": fp.name, "unit": unit, "retries": s.retries})
 
     def status(self) -> CheckStep:
-        st = self.s.vise.status()
+        st = self.session.vise.status()
         values = {"ready": st.ready, "alarm": st.alarm, "alarm_code": st.alarm_code, "position_mm": st.position_mm}
         if st.alarm:
             return CheckStep("status", False,
@@ -147,29 +148,30 @@ class _Checks:
         return CheckStep("status", True, f"ready, no alarm, at {st.position_mm:.3f} mm", values)
 
     def zero(self) -> CheckStep:
-        self.s.force.tare()
-        self.s.clock.sleep(0.05)
+        self.session.force.tare()
+        self.session.clock.sleep(TARE_SETTLE_S)
         f = self.sample(2.0)
         mean, sd = float(np.mean(f)), float(np.std(f))
         self.noise_n = sd
         values = {"zero_n": mean, "noise_n": sd, "readings": int(f.size)}
-        thr = self.p.contact_threshold_n
-        if abs(mean) > max(0.5 * thr, 5 * sd) + 1e-9:
+        thr = self.procedure.contact_threshold_n
+        # the bend test's own criteria (rig.procedure): a zero it would refuse, a contact threshold it would raise
+        if abs(mean) > max(TARE_THRESHOLD_FRAC * thr, TARE_NOISE_SIGMAS * sd) + TARE_ROUNDING_N:
             return CheckStep("zero", False, f"not zero after the tare ({mean:+.4f} N): is something touching the "
                              "platform, or is the tare command of force.profile the device's?", values)
-        if 6 * sd > 2 * thr:
+        if CONTACT_NOISE_SIGMAS * sd > 2 * thr:
             return CheckStep("zero", False, f"noisy: s.d. {sd:.2e} N over 2 s, so contact could only be seen above "
-                             f"{6 * sd:.4f} N (contact_threshold_n {thr} N): check the cable shield and ground, "
+                             f"{CONTACT_NOISE_SIGMAS * sd:.4f} N (contact_threshold_n {thr} N): check the cable shield and ground, "
                              "and the sensor's filter setting", values)
         return CheckStep("zero", True, f"zero {mean:+.5f} N, noise {sd:.2e} N s.d. over 2 s ({f.size} readings)",
                          values)
 
     def polarity(self) -> CheckStep:
         sd = self.noise_n if self.noise_n is not None else float(np.std(self.sample(0.5)))
-        seen = max(2 * self.p.contact_threshold_n, 10 * sd)
-        back = max(0.5 * self.p.contact_threshold_n, 5 * sd)
+        seen = max(2 * self.procedure.contact_threshold_n, 10 * sd)
+        back = max(0.5 * self.procedure.contact_threshold_n, 5 * sd)
         base = float(np.mean(self.sample(0.2)))
-        self.op.press_platform(self.press_timeout_s)
+        self.operator.press_platform(self.press_timeout_s)
         pressed, _, first = self.wait_force(lambda f: abs(f - base) > seen, self.press_timeout_s)
         values = {"press_n": first - base, "threshold_n": seen}
         if not pressed:
@@ -194,7 +196,7 @@ class _Checks:
                          "to zero", values)
 
     def jog(self) -> CheckStep:
-        v = self.s.vise
+        v = self.session.vise
         lo, hi = v.travel_mm
         p0 = v.status().position_mm
         out = p0 + 1.0 if p0 + 1.0 <= hi else p0 - 1.0
@@ -224,8 +226,8 @@ class _Checks:
                          "a move past the limits was refused with nothing written", values)
 
     def home(self) -> CheckStep:
-        v = self.s.vise
-        prof = self.s.config.vise.profile
+        v = self.session.vise
+        prof = self.session.config.vise.profile
         how = ("an absolute move at vise.speed_mm_s" if prof.home_by == "move" else
                f"the drive's own homing at {prof.home_speed_steps_s / v.steps_per_mm:.2f} mm/s")
         values = {"home_mm": v.home_mm, "home_by": prof.home_by}
@@ -238,16 +240,16 @@ class _Checks:
         return CheckStep("home", True, f"home {v.home_mm:.3f} mm is within travel_mm; reached by {how}", values)
 
     def ceiling(self) -> CheckStep:
-        p = self.p
-        tube = self.op.stiff_specimen()
+        p = self.procedure
+        tube = self.operator.stiff_specimen()
         if tube is None:
             return CheckStep("ceiling", False, "skipped: no stiff specimen was clamped")
         # contact detection out of reach: only the ceiling can stop the approach
         proc = p.model_copy(update={"contact_threshold_n": 10.0 * p.force_ceiling_n})
-        r = run_bend_test(self.s, tube, procedure=proc)
+        r = run_bend_test(self.session, tube, procedure=proc)
         f = np.abs(np.asarray(r.traces["force_n"], float))
         peak = float(np.nanmax(f)) if f.size and np.isfinite(f).any() else float("nan")
-        end_mm = float(self.s.vise.status().position_mm)
+        end_mm = float(self.session.vise.status().position_mm)
         values = {"ceiling_n": p.force_ceiling_n, "peak_n": peak, "retracted_to_mm": end_mm,
                   "reason": r.reason}
         margin = max(0.2 * p.force_ceiling_n, 0.05)
