@@ -92,7 +92,7 @@ def register(app: typer.Typer) -> None:
                 print_json(report.to_json_dict())
             else:
                 _print_step(report.steps[0])
-            raise typer.Exit(EXIT_DEVICE)
+            raise typer.Exit(EXIT_DEVICE) from None
         with session:
             operator = session.bench_operator or _ConsoleOperator()  # the simulator's hands, or a person
             report = run_checks(session, operator=operator, press_timeout_s=press_timeout_s,
