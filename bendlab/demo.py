@@ -52,7 +52,7 @@ def run_demo(out, *, seed: int = 1, grid: int = 256, quiet: bool = False, rig_pa
     import vision
     from bendlab.campaign import PhotoMeasurer, run_campaign
     from bendlab.closed_loop import demo_targets, hollow_design, save_target, tube_from_part, verify_design
-    from bendlab.commands.dataset import _RichReporter
+    from bendlab.console import RichReporter
     from design.tube import design_tube
     from rig.config import load_rig_config
     from rig.procedure import run_bend_test
@@ -76,7 +76,7 @@ def run_demo(out, *, seed: int = 1, grid: int = 256, quiet: bool = False, rig_pa
     plan = dataset.make_plan(material="demo-tpu", seed=seed, grid=tuple(grid_plan), n_random=n_random)
     dataset.write_plan_csv(out / "plan.csv", plan)
     h5 = out / "campaign.h5"
-    reporter = None if quiet else _RichReporter(con)
+    reporter = None if quiet else RichReporter(con)
     try:
         summary = run_campaign(plan, rig_config=cfg, out=h5, on_failure="retry", reporter=reporter,
                                operator="bendlab demo", printer="simulated")

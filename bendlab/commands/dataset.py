@@ -18,8 +18,6 @@ import typer
 from bendlab.commands.common import EXIT_BAD_INPUT, EXIT_DEVICE, EXIT_FAILED, fail, print_json
 from bendlab.console import RichReporter
 
-#: The old name, for callers not yet moved to :class:`bendlab.console.RichReporter`.
-_RichReporter = RichReporter
 
 campaign_app = typer.Typer(help="Plan and run calibration campaigns (bend tests of a set of tubes).",
                            no_args_is_help=True)
