@@ -789,12 +789,17 @@ def measure_photo(image: np.ndarray, *, mm_per_px: float | None = None, calibrat
 
     Examples
     --------
+    A straight bar, 41 px thick, held in jaws that end at column 90 and free to column 500, on a
+    backdrop with a little sensor noise:
+
     >>> import numpy as np, cv2
-    >>> img = np.full((300, 600), 200, np.uint8)
-    >>> _ = cv2.rectangle(img, (100, 130), (500, 170), 40, -1)   # a straight bar, 401 x 41 px
-    >>> m = measure_photo(cv2.GaussianBlur(img, (0, 0), 1.0), mm_per_px=0.1)
-    >>> round(m.arc_length_mm, 1), round(m.phi_deg, 2), round(m.diameter_mm, 1)
-    (40.1, 0.0, 4.1)
+    >>> img = np.full((300, 600), 200.0)
+    >>> _ = cv2.rectangle(img, (0, 60), (90, 240), 110, -1)     # the vise jaws
+    >>> _ = cv2.rectangle(img, (0, 130), (500, 170), 40, -1)    # the tube
+    >>> img = cv2.GaussianBlur(img, (0, 0), 1.5) + np.random.default_rng(0).normal(0, 2, img.shape)
+    >>> m = measure_photo(np.clip(img, 0, 255).astype(np.uint8), mm_per_px=0.1)
+    >>> round(m.arc_length_mm, 1), abs(round(m.phi_deg, 2)), round(m.diameter_mm, 1)
+    (41.0, 0.0, 4.1)
     """
     if clamp not in CLAMP_SIDES:
         raise ValueError(f"clamp must be one of {', '.join(CLAMP_SIDES)}, got {clamp!r}")
