@@ -156,7 +156,7 @@ def _solve(points, v, c0, length, coef, q0, n0, q1, n1, huber, iters=40, priors=
     cut = max(huber, 2.5 * MAD_TO_SIGMA * float(np.median(np.abs(r))))
     cost = _huber_cost(r, e, cut, wc) + float(np.sum((j_p @ x - t_p) ** 2))
     lam = 1e-4
-    for it in range(iters):
+    for _ in range(iters):
         w = np.where(np.abs(r) <= cut, 1.0, cut / np.maximum(np.abs(r), 1e-300))
         rp = j_p @ x - t_p
         jtj = (jac * w[:, None]).T @ jac + wc * wc * j_e.T @ j_e + j_p.T @ j_p

@@ -196,7 +196,7 @@ def test_an_implausible_ok_test_is_a_problem(tmp_path, change, words):
         w.add_test(replace(e, config=config, **change))
     r = _run("dataset", "check", path)
     assert r.exit_code == 1, r.output
-    assert f"problem: S01.1: " in r.output and words in r.output, r.output
+    assert "problem: S01.1: " in r.output and words in r.output, r.output
 
 
 def test_a_plausible_ok_test_passes_with_the_recorded_band(tmp_path):
