@@ -47,83 +47,31 @@ def run_demo(out, *, seed: int = 1, grid: int = 256, quiet: bool = False, rig_pa
     n_random, grid_plan
         Campaign size (the paper's: 20 random + 5 x 5).
     """
-    import dataset
-    import design.models
-    import vision
-    from bendlab.campaign import PhotoMeasurer, run_campaign
-    from bendlab.closed_loop import demo_targets, hollow_design, save_target, tube_from_part, verify_design
-    from bendlab.console import RichReporter
-    from design.tube import design_tube
-    from rig.config import load_rig_config
-    from rig.procedure import run_bend_test
-    from rig.launch import open_rig
+    from bendlab.campaign import PhotoMeasurer
 
     con = _console(quiet)
     t_start = time.monotonic()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
-    rig_path = Path(rig_path) if rig_path else DEFAULT_RIG
-    sets = [f"sim.seed={seed}", *overrides]
-    cfg = load_rig_config(rig_path, sets)
-    if cfg.sim is None or cfg.camera is None:
-        raise ValueError(f"{rig_path}: the demo needs a simulated rig with a [camera] (kind = 'sim')")
-    measurer = PhotoMeasurer.from_config(cfg.camera, source=cfg.source)  # the campaign loads its own
+    cfg = _simulated_rig_config(rig_path, [f"sim.seed={seed}", *overrides])
+    measurer = PhotoMeasurer.from_config(cfg.camera, source=cfg.source)  # bad camera files fail before the campaign
 
-    # 1. The calibration campaign.
     con.rule("[bold]1/4 calibration campaign")
     t0 = time.monotonic()
-    plan = dataset.make_plan(material="demo-tpu", seed=seed, grid=tuple(grid_plan), n_random=n_random)
-    dataset.write_plan_csv(out / "plan.csv", plan)
-    h5 = out / "campaign.h5"
-    reporter = None if quiet else RichReporter(con)
-    try:
-        summary = run_campaign(plan, rig_config=cfg, out=h5, on_failure="retry", reporter=reporter,
-                               operator="bendlab demo", printer="simulated")
-    finally:
-        if reporter is not None:
-            reporter.close()
+    h5, summary = _calibration_campaign(cfg, out, seed=seed, n_random=n_random, grid_plan=grid_plan,
+                                        con=con, quiet=quiet)
     timings["campaign_s"] = time.monotonic() - t0
     con.print(f"campaign: {summary.n_ok}/{summary.n_planned} ok in {timings['campaign_s']:.0f} s -> {h5}")
 
-    # 2. Learning.
     con.rule("[bold]2/4 thickness model")
     t0 = time.monotonic()
-    df = dataset.load(h5)
-    meta = dataset.load_metadata(h5)
-    trained = design.models.train_with_results(df, meta, method="auto", seed=seed,
-                                               campaign={"path": str(h5)})
-    model = trained.model
-    model.save(out / "model.json")
-    rows = [r.summary() for r in trained.results]
+    model, rows = _thickness_model(h5, out, seed=seed, con=con)
     timings["learning_s"] = time.monotonic() - t0
-    (out / "models.json").write_text(json.dumps(rows, indent=1, default=float))
-    con.print(design.models.format_table(list(trained.results)))
-    con.print(f"model: {model.method} (auto, by cross-validation) -> {out / 'model.json'}")
 
-    # 3-4. Designed tubes: design, hollow, load the part into the simulator, bend, photograph, verify.
     con.rule("[bold]3/4 designed tubes")
-    e_model = float(model.effective_modulus_mpa(DIAMETER_MM, 2.0))
-    targets = demo_targets(free_length_mm=model.free_length_mm, force_n=model.force_n, diameter_mm=DIAMETER_MM,
-                           modulus_mpa=e_model)
-    results = []
     t0 = time.monotonic()
-    with open_rig(cfg) as session:
-        for name, pts in targets.items():
-            save_target(out / f"target-{name}.json", pts, note=f"demo target {name!r}")
-            for method in METHODS:
-                tag = f"{name}-{method}"
-                folder = out / "tubes" / tag
-                folder.mkdir(parents=True, exist_ok=True)
-                row = _designed_tube(session, model, pts, method, folder, tag, grid=grid,
-                                     design_tube=design_tube, hollow_design=hollow_design,
-                                     tube_from_part=tube_from_part, run_bend_test=run_bend_test,
-                                     vision=vision, measurer=measurer, verify_design=verify_design)
-                row["target"] = name
-                results.append(row)
-                con.print(f"{tag:>22}: wall {row['wall_min_mm']:.2f}-{row['wall_max_mm']:.2f} mm, predicted "
-                          f"{row['predicted_max_deviation_pct']:.2f} %, measured "
-                          f"{_fmt(row['max_deviation_pct'])} % ({'pass' if row['pass'] else 'FAIL'})")
+    tubes = _designed_tubes(cfg, model, out, grid=grid, measurer=measurer, con=con)
     timings["designed_tubes_s"] = time.monotonic() - t0
 
     con.rule("[bold]4/4 report")
@@ -134,7 +82,7 @@ def run_demo(out, *, seed: int = 1, grid: int = 256, quiet: bool = False, rig_pa
                      "n_tests_run": summary.n_tests_run},
         "model": {"path": str(out / "model.json"), "method": model.method},
         "model_comparison": rows,
-        "tubes": results,
+        "tubes": tubes,
         "timings_s": timings,
     }
     (out / "summary.json").write_text(json.dumps(result, indent=1, default=float))
@@ -143,12 +91,100 @@ def run_demo(out, *, seed: int = 1, grid: int = 256, quiet: bool = False, rig_pa
     return result
 
 
+def _simulated_rig_config(rig_path, sets):
+    """The rig config the demo runs on; refuses one that is not simulated or has no camera."""
+    from rig.config import load_rig_config
+
+    rig_path = Path(rig_path) if rig_path else DEFAULT_RIG
+    cfg = load_rig_config(rig_path, sets)
+    if cfg.sim is None or cfg.camera is None:
+        raise ValueError(f"{rig_path}: the demo needs a simulated rig with a [camera] (kind = 'sim')")
+    return cfg
+
+
+def _calibration_campaign(cfg, out: Path, *, seed, n_random, grid_plan, con, quiet):
+    """Plan (``plan.csv``) and run (or resume) the calibration campaign into ``campaign.h5``.
+
+    Returns the campaign file's path and the runner's summary.
+    """
+    import dataset
+    from bendlab.campaign import run_campaign
+    from bendlab.console import RichReporter
+
+    plan = dataset.make_plan(material="demo-tpu", seed=seed, grid=tuple(grid_plan), n_random=n_random)
+    dataset.write_plan_csv(out / "plan.csv", plan)
+    h5 = out / "campaign.h5"
+    reporter = None if quiet else RichReporter(con)
+    try:
+        summary = run_campaign(plan, rig_config=cfg, out=h5, on_failure="retry", reporter=reporter,
+                               operator="bendlab demo", printer="simulated")
+    finally:
+        if reporter is not None:
+            reporter.close()
+    return h5, summary
+
+
+def _thickness_model(h5: Path, out: Path, *, seed, con):
+    """Train the thickness model (``auto``: the method cross-validation picks) on the campaign.
+
+    Writes ``model.json`` and the methods' comparison ``models.json``; returns the model and those rows.
+    """
+    import dataset
+    import design.models
+
+    trained = design.models.train_with_results(dataset.load(h5), dataset.load_metadata(h5), method="auto",
+                                               seed=seed, campaign={"path": str(h5)})
+    model = trained.model
+    model.save(out / "model.json")
+    rows = [r.summary() for r in trained.results]
+    (out / "models.json").write_text(json.dumps(rows, indent=1, default=float))
+    con.print(design.models.format_table(list(trained.results)))
+    con.print(f"model: {model.method} (auto, by cross-validation) -> {out / 'model.json'}")
+    return model, rows
+
+
+def _designed_tubes(cfg, model, out: Path, *, grid, measurer, con) -> list[dict]:
+    """For each demo target and design method: design, hollow, bend on the simulated rig, verify.
+
+    One row per tube (see :func:`_designed_tube`), each with its ``target`` name.
+    """
+    from bendlab.closed_loop import demo_targets, save_target
+    from rig.launch import open_rig
+
+    e_model = float(model.effective_modulus_mpa(DIAMETER_MM, 2.0))
+    targets = demo_targets(free_length_mm=model.free_length_mm, force_n=model.force_n, diameter_mm=DIAMETER_MM,
+                           modulus_mpa=e_model)
+    rows = []
+    with open_rig(cfg) as session:
+        for name, pts in targets.items():
+            save_target(out / f"target-{name}.json", pts, note=f"demo target {name!r}")
+            for method in METHODS:
+                tag = f"{name}-{method}"
+                folder = out / "tubes" / tag
+                folder.mkdir(parents=True, exist_ok=True)
+                row = _designed_tube(session, model, pts, method, folder, tag, grid=grid, measurer=measurer)
+                row["target"] = name
+                rows.append(row)
+                con.print(f"{tag:>22}: wall {row['wall_min_mm']:.2f}-{row['wall_max_mm']:.2f} mm, predicted "
+                          f"{row['predicted_max_deviation_pct']:.2f} %, measured "
+                          f"{_fmt(row['max_deviation_pct'])} % ({'pass' if row['pass'] else 'FAIL'})")
+    return rows
+
+
 def _fmt(v):
     return "n/a" if v is None else f"{v:.2f}"
 
 
-def _designed_tube(session, model, pts, method, folder, tag, *, grid, design_tube, hollow_design,
-                   tube_from_part, run_bend_test, vision, measurer, verify_design) -> dict:
+def _designed_tube(session, model, pts, method, folder, tag, *, grid, measurer) -> dict:
+    """One designed tube: its design and hollowed mesh, its bend test on the simulator, its verification.
+
+    Writes ``design.json``, ``tube.stl``, ``photo.png``, ``verify.png`` and ``verify.json`` into ``folder``.
+    """
+    import vision
+    from bendlab.closed_loop import hollow_design, tube_from_part, verify_design
+    from design.tube import design_tube
+    from rig.procedure import run_bend_test
+
     des = design_tube(model, pts, diameter_mm=DIAMETER_MM, method=method)
     mesh, hollow_report = hollow_design(des, grid=grid)
     mesh.export(folder / "tube.stl")
