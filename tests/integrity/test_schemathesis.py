@@ -69,7 +69,7 @@ def test_the_schema_has_exactly_these_routes(api_schema):
 
 
 # Hypothesis driven directly by each operation's strategy: schemathesis's own pytest loader
-# (schemathesis.pytest.from_fixture) reads a node attribute that pytest 9 no longer has
+# (schemathesis.pytest.from_fixture) fails under pytest 9.2: tests/integrity/repro_schemathesis_from_fixture.py
 @pytest.mark.filterwarnings("ignore:Using `httpx` with `starlette.testclient` is deprecated")
 @pytest.mark.parametrize("mode", [GenerationMode.POSITIVE, GenerationMode.NEGATIVE], ids=lambda m: m.value)
 @pytest.mark.parametrize("path", PATHS)
