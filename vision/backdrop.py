@@ -33,6 +33,47 @@ FIELD_FLOOR = 0.02
 FOREGROUND_NOISE_SIGMAS = 4.0
 FOREGROUND_MARGIN_DE = 2.0
 FOREGROUND_MIN_DE = 6.0
+#: A backdrop's noise is taken as at least this (Delta E): a synthetic or heavily denoised photo reads nearly 0,
+#: and thresholds of a few sigmas of it would then call every faint shading foreground.
+NOISE_FLOOR_DE = 0.3
+#: The border ring whose colours count twice toward the backdrop's is the shorter side over this (px), at
+#: least 2 px: a few coarse pixels, thinner than a fixture that reaches the border.
+RING_DIVISOR = 30
+#: The backdrop's colour is clustered on about this many pixels of the photo (plus the ring): plenty for a
+#: few clusters, and fast on a large photo.
+KMEANS_POOL_PX = 8000
+#: Colour clusters sought (backdrop, tube, fixtures, a print), when the pool holds at least
+#: :data:`KMEANS_MIN_POOL` colours (fewer: one cluster, the backdrop).
+KMEANS_CLUSTERS = 4
+KMEANS_MIN_POOL = 40
+#: k-means stops after this many iterations or when the centres move less than this (Delta E), best of
+#: this many starts: the biggest cluster's centre needs to be good to a Delta E or so only, the passes below
+#: refine it.
+KMEANS_MAX_ITER = 20
+KMEANS_EPS_DE = 0.5
+KMEANS_ATTEMPTS = 2
+#: The light field is fitted on about this many pixels: its 15 terms need far fewer, more only cost time.
+FIELD_FIT_PX = 12000
+#: The light field's robust passes keep pixels within these distances of the backdrop's colour, then of the
+#: previous pass's field (Delta E): the first trusts only colours near the border's, later ones follow the
+#: light into vignetted corners and leave the tube and fixtures out ...
+FIELD_PASS_TOLERANCES_DE = (30.0, 18.0, 12.0)
+#: ... and the last keeps those within this many noise sigmas of the field plus a margin, at least the floor
+#: (Delta E; as :data:`FOREGROUND_NOISE_SIGMAS`, but a little below its floor: a fit pixel must surely be backdrop).
+FINAL_PASS_SIGMAS = 4.0
+FINAL_PASS_MARGIN_DE = 2.0
+FINAL_PASS_MIN_DE = 4.0
+#: Pixels this close to the fitted backdrop (Delta E) are backdrop for its noise estimate (and the last
+#: pass's noise): well beyond the noise, well inside a fixture's or the tube's difference.
+BACKDROP_INLIER_DE = 12.0
+#: A pass keeps fitting only while it has this many pixels per polynomial term: fewer cannot tell the
+#: field from an object.
+MIN_PIXELS_PER_TERM = 4
+#: The smooth field is evaluated on a grid this many times coarser than the coarse copy and interpolated:
+#: a quartic changes little over a few coarse pixels.
+FIELD_GRID_DIVISOR = 4
+#: The noise assumed (Delta E) when no pixel is within :data:`BACKDROP_INLIER_DE` of the fitted backdrop.
+NO_INLIER_NOISE_DE = 1.0
 
 
 @dataclass(frozen=True)
@@ -169,7 +210,7 @@ def _delta_e(a, b):
 
 def _robust_spread(d):
     """Noise scale of a distance whose bulk is noise (its median, scaled like a standard deviation)."""
-    return float(max(np.percentile(d, 50) * MAD_TO_SIGMA, 0.3))
+    return float(max(np.percentile(d, 50) * MAD_TO_SIGMA, NOISE_FLOOR_DE))
 
 
 def _poly_basis(rows, cols, h, w, degree=FIELD_DEGREE):
@@ -184,16 +225,17 @@ def _fit_field(coarse, lab):
     # the backdrop's colour: the biggest colour cluster of the photo, counting the border twice (the
     # backdrop surrounds the scene; a mat's printed margin or a fixture may hold part of the border, and
     # the tube and fixtures rarely fill half the view)
-    b = max(2, min(h, w) // 30)
+    b = max(2, min(h, w) // RING_DIVISOR)
     ring = np.concatenate([lab[:b].reshape(-1, 3), lab[-b:].reshape(-1, 3), lab[:, :b].reshape(-1, 3),
                            lab[:, -b:].reshape(-1, 3)]).astype(np.float32)
-    every = max(1, int(np.sqrt(h * w / 8000)))
+    every = max(1, int(np.sqrt(h * w / KMEANS_POOL_PX)))
     pool = np.concatenate([lab[::every, ::every].reshape(-1, 3).astype(np.float32), ring[::2]])
-    k = 4 if len(pool) >= 40 else 1
-    _, labels, centers = cv2.kmeans(pool, k, None, (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 20, 0.5),
-                                    2, cv2.KMEANS_PP_CENTERS)
+    k = KMEANS_CLUSTERS if len(pool) >= KMEANS_MIN_POOL else 1
+    _, labels, centers = cv2.kmeans(pool, k, None, (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER,
+                                                              KMEANS_MAX_ITER, KMEANS_EPS_DE),
+                                    KMEANS_ATTEMPTS, cv2.KMEANS_PP_CENTERS)
     c0 = centers[np.argmax(np.bincount(labels.ravel(), minlength=k))]
-    step = max(1, int(np.sqrt(h * w / 12000)))  # fit on about 12k pixels: 15 terms need far fewer
+    step = max(1, int(np.sqrt(h * w / FIELD_FIT_PX)))
     rr, cc = np.mgrid[0:h:step, 0:w:step]
     rr, cc = rr.ravel(), cc.ravel()
     basis = _poly_basis(rr.astype(float), cc.astype(float), h, w)
@@ -203,12 +245,13 @@ def _fit_field(coarse, lab):
     coef = None
     # tighten step by step: the first pass only trusts colours near the border's, later passes follow the
     # light field into the vignetted corners and leave the tube and fixtures out
-    for tol in (30.0, 18.0, 12.0, None):
+    for tol in (*FIELD_PASS_TOLERANCES_DE, None):
         if tol is None:
-            near = d_s[d_s < 12.0]
-            tol = max(4.0 * _robust_spread(near) + 2.0, 4.0) if near.size else 4.0
+            near = d_s[d_s < BACKDROP_INLIER_DE]
+            tol = (max(FINAL_PASS_SIGMAS * _robust_spread(near) + FINAL_PASS_MARGIN_DE, FINAL_PASS_MIN_DE) if near.size
+                   else FINAL_PASS_MIN_DE)
         use = d_s < tol
-        if use.sum() < 4 * basis.shape[1]:
+        if use.sum() < MIN_PIXELS_PER_TERM * basis.shape[1]:
             break
         coef, *_ = np.linalg.lstsq(basis[use], values[use], rcond=None)
         fit_s = np.clip(basis @ coef, FIELD_FLOOR, 1.0).astype(np.float32).reshape(-1, 1, c)
@@ -217,13 +260,13 @@ def _fit_field(coarse, lab):
         rgb = cv2.cvtColor(c0.reshape(1, 1, 3), cv2.COLOR_Lab2RGB).reshape(3)
         field = np.broadcast_to((rgb if c == 3 else rgb[:1]).astype(np.float32), (h, w, c)).copy()
     else:
-        # the field is smooth: evaluate it on a grid 4 times coarser and interpolate
-        gh, gw = max(2, h // 4), max(2, w // 4)
+        # the field is smooth: evaluate it on a coarser grid and interpolate
+        gh, gw = max(2, h // FIELD_GRID_DIVISOR), max(2, w // FIELD_GRID_DIVISOR)
         gr, gc = np.mgrid[0:gh, 0:gw]
         gb = _poly_basis((gr.ravel() + 0.5) * h / gh - 0.5, (gc.ravel() + 0.5) * w / gw - 0.5, h, w)
         small = np.clip(gb @ coef, FIELD_FLOOR, 1.0).astype(np.float32).reshape(gh, gw, c)
         field = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR).reshape(h, w, c)
     dist = _delta_e(lab, to_lab(field))
-    inl = dist < 12.0
-    noise = _robust_spread(dist[inl]) if inl.any() else 1.0
+    inl = dist < BACKDROP_INLIER_DE
+    noise = _robust_spread(dist[inl]) if inl.any() else NO_INLIER_NOISE_DE
     return field, dist, noise
