@@ -40,9 +40,11 @@ log = logging.getLogger(__name__)
 
 CLAMP_SIDES = ("left", "right", "top", "bottom")
 
-#: Skeleton radii within this fraction (plus one coarse pixel) of a band's radius belong to the band: a band
-#: of constant width has a skeleton of constant radius, a block's skeleton radius keeps changing.
+#: Skeleton radii within this fraction (plus :data:`RADIUS_TOL_PX`, a coarse pixel: the distance transform's own
+#: step) of a band's radius belong to the band: a band of constant width has a skeleton of constant radius, a
+#: block's skeleton radius keeps changing.
 RADIUS_TOL = 0.15
+RADIUS_TOL_PX = 1.0
 #: A band is at least this many widths long (a D 14 mm tube with 90 mm free is 6.4 widths long; a
 #: sensor's platform seen beside the border, a jaw block, are shorter for their width).
 MIN_ELONGATION = 4.0
@@ -74,6 +76,104 @@ UNHELD_MIN_SPAN = 0.5
 DIAMETER_MATCH = 0.12
 #: A second band at least this fraction of the best one's length makes the choice ambiguous.
 AMBIGUOUS_LENGTH = 0.5
+#: The foreground is opened with a disc this wide (coarse px): a grid's or a mat's lines up to 4 coarse px and
+#: specks go ...
+OPEN_PX = 5
+#: ... then closed with one this wide: gaps up to about 6 coarse px, the line of a glossy tube's highlight,
+#: which has nearly the backdrop's colour and would split the tube in two bands.
+CLOSE_PX = 7
+#: Foreground pieces smaller than this fraction of the coarse image, or than :data:`SPECK_MIN_PX` (coarse px),
+#: are specks, too small to hold a tube.
+SPECK_FRACTION = 2e-4
+SPECK_MIN_PX = 30
+#: Fewer skeleton pixels than this (in all, or in one component) hold no path worth following.
+MIN_SKELETON_PX = 5
+MIN_COMPONENT_PX = 3
+#: An 8-connected skeleton path has at least 1/sqrt(2) pixels per px of its length: a component or radius
+#: class with fewer than this many per px of the shortest band cannot hold one (with some margin).
+PIXELS_PER_LENGTH = 0.5
+#: Skeleton radii are histogrammed from this (coarse px; thinner lines the open removed) in bins this ratio
+#: apart: finer than :data:`RADIUS_TOL`, so a band's radius falls in one peak.
+MIN_RADIUS_PX = 2.0
+RADIUS_BIN_RATIO = 1.1
+#: Two bands sharing more than this fraction of the shorter's pixels are one band seen under two radius peaks.
+DUPLICATE_OVERLAP = 0.5
+#: The band's width is probed along its normals every this many coarse px (half a pixel: finer than the
+#: width's pixel steps) ...
+EXIT_STEP_PX = 0.5
+#: ... out to this many radii (plus coarse px) each side: past a widening by :data:`WIDTH_JUMP`, even off
+#: centre; a side with no exit within reach reads NaN, as it runs into something.
+EXIT_REACH_RADII = 3.5
+EXIT_REACH_PX = 4
+#: A path's tangents are chords over at least this many points each side: one point is the pixel steps.
+MIN_TANGENT_WINDOW = 2
+#: End tangents of a band (to join pieces, to look beyond its clamp end) are taken over this many radii of it:
+#: long enough to average the skeleton's pixel steps, short enough to be a bent tube's.
+END_CHORD_RADII = 3
+#: The tube's colour is sampled over this stretch of its band (fractions of its path: clear of both ends,
+#: which may reach into the jaws or the platform) ...
+COLOUR_CORE = (0.2, 0.8)
+#: ... within this fraction of its radius of the path (clear of the blurred, shaded rim), at this many
+#: offsets across.
+COLOUR_CORE_RADII = 0.4
+COLOUR_SAMPLES_ACROSS = 9
+#: The tube's own pixels are within this fraction of the tube-backdrop distance of its colour, and at least
+#: :data:`TUBE_COLOUR_MIN_DE` (Delta E): the tube's own spread (shading toward the silhouette, a highlight)
+#: stays well inside, jaws and platforms that merely differ from the backdrop do not.
+TUBE_COLOUR_TOL = 0.4
+TUBE_COLOUR_MIN_DE = 10.0
+#: The colour mask's gaps narrower than the radius over this (a glossy tube's highlight line) are closed ...
+HIGHLIGHT_GAP_DIVISOR = 3
+#: ... and it is opened with a square this wide (coarse px): single-pixel specks and threads of the tube's
+#: colour that would bridge it to other things.
+COLOUR_OPEN_PX = 3
+#: A band's end is cut off within this many radii (plus :data:`BORDER_MARGIN_PX`) of the image border (its
+#: face, a radius or so past the path's end, would lie off the image), and near it within this many (a face
+#: there may be cut off).
+CUT_MARGIN_RADII = 1.0
+NEAR_MARGIN_RADII = 2.5
+BORDER_MARGIN_PX = 2
+#: A band of the colour mask follows the skeleton band it came from where its points are within the radius,
+#: and at least this many coarse px, of that band's path.
+ALONG_MIN_PX = 3.0
+#: A good run shorter than this (points) is no band.
+MIN_RUN_POINTS = 3
+#: Two candidates are one object when more than this fraction of the shorter's path lies within a radius of
+#: the other's.
+SAME_OBJECT_SHARE = 0.5
+#: Pieces join only when their radii agree within this fraction (one tube: the same width both sides of a
+#: crossing; the coarse radius is good to a coarse pixel) ...
+JOIN_RADIUS_TOL = 0.2
+#: ... across a gap of at most :data:`MAX_CROSSING` widths plus this many (the pieces' paths stop short of
+#: the crossing by up to a width each).
+JOIN_SLACK_WIDTHS = 1.0
+#: Jaws holding a band's clamp end are looked for from this many radii beyond that end to this many radii
+#: inside it, within this many radii either side of its axis: block jaws the end runs into, pinch jaws
+#: above and below it.
+HELD_BEHIND_RADII = 3.0
+HELD_AHEAD_RADII = 0.5
+HELD_ACROSS_RADII = 2.5
+#: The band's own body is within this many radii of its path (a little more than its radius: its blurred
+#: rim; jaws of the tube's colour belong to its colour mask, not to its body).
+BODY_RADII = 1.25
+#: The clamp end is held when more than this fraction of that neighbourhood, off the band's body, stands out
+#: from the backdrop.
+HELD_MIN_SHARE = 0.1
+#: Only the longest this many wide-enough skeleton bands are refined: a tube's band is among the longest, and
+#: each refinement costs time.
+MAX_CANDIDATES = 6
+#: A band starts at the calibration's clamp point when its clamp end is within this many radii (plus coarse
+#: px) of it: its path stops short of the jaws' face by up to a width or two.
+CLAMP_POINT_RADII = 4
+CLAMP_POINT_PX = 3
+#: A resampled path keeps at least this many points (enough for its end tangents).
+MIN_PATH_POINTS = 4
+#: The path is smoothed only when the Gaussian is wider than this (samples: narrower it does nothing) and the
+#: path has more than this many points (fewer: nothing to reflect about its ends).
+MIN_SMOOTH_SIGMA = 0.5
+MIN_SMOOTH_POINTS = 8
+#: The Gaussian is cut at this many sigmas (its weight beyond is 0.3 %).
+GAUSS_TRUNCATE_SIGMAS = 3
 
 
 @dataclass(frozen=True)
@@ -134,8 +234,8 @@ def foreground(backdrop: Backdrop) -> np.ndarray:
     # open first (a grid's or a mat's lines up to 4 coarse px, specks), then close gaps up to about 6 coarse
     # px: the line of a glossy tube's highlight, which has nearly the backdrop's colour and would split the
     # tube in two bands.  No hole filling here: a mat's lines enclose whole cells
-    fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
-    fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7)))
+    fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (OPEN_PX,) * 2))
+    fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (CLOSE_PX,) * 2))
     if backdrop.static is not None:
         # with an empty-rig photo the tube vanishes where it lies over clutter of its own colour; there the
         # pixels are unknown, and gaps of the foreground across them are closed
@@ -145,9 +245,9 @@ def foreground(backdrop: Backdrop) -> np.ndarray:
     return _drop_specks(fg.astype(bool))
 
 
-def _drop_specks(mask, min_frac=2e-4):
+def _drop_specks(mask, min_frac=SPECK_FRACTION):
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    keep = stats[:, cv2.CC_STAT_AREA] >= max(30, int(min_frac * mask.size))
+    keep = stats[:, cv2.CC_STAT_AREA] >= max(SPECK_MIN_PX, int(min_frac * mask.size))
     keep[0] = False
     return keep[labels]
 
@@ -186,7 +286,7 @@ def _longest_paths(graph, min_length):
     n_comp, comp = connected_components(graph, directed=False)
     sizes = np.bincount(comp)
     out = []
-    for k in np.flatnonzero(sizes >= max(3, min_length * 0.5)):
+    for k in np.flatnonzero(sizes >= max(MIN_COMPONENT_PX, min_length * PIXELS_PER_LENGTH)):
         start = int(np.flatnonzero(comp == k)[0])
         d0 = dijkstra(graph, directed=False, indices=start)
         a = int(np.argmax(np.where(np.isfinite(d0), d0, -1)))
@@ -206,13 +306,13 @@ def _skeleton_bands(mask):
     dist = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     sk = skeletonize(mask)
     rr, cc = np.nonzero(sk)
-    if rr.size < 5:
+    if rr.size < MIN_SKELETON_PX:
         return []
     rad = dist[rr, cc]
-    lo = max(2.0, float(rad.min()))
+    lo = max(MIN_RADIUS_PX, float(rad.min()))
     if rad.max() <= lo:
         return []
-    edges = lo * 1.1 ** np.arange(int(np.ceil(np.log(rad.max() / lo) / np.log(1.1))) + 2)
+    edges = lo * RADIUS_BIN_RATIO ** np.arange(int(np.ceil(np.log(rad.max() / lo) / np.log(RADIUS_BIN_RATIO))) + 2)
     hist, _ = np.histogram(rad, bins=edges)
     smooth = np.convolve(hist, [1, 2, 1], "same")
     peaks = [i for i in range(len(smooth)) if smooth[i] > 0 and smooth[i] >= smooth[max(i - 1, 0)]
@@ -220,8 +320,8 @@ def _skeleton_bands(mask):
     bands = []
     for i in peaks:
         r0 = float(np.sqrt(edges[i] * edges[i + 1]))
-        sel = np.abs(rad - r0) <= RADIUS_TOL * r0 + 1.0
-        if sel.sum() < MIN_ELONGATION * 2 * r0 * 0.5:
+        sel = np.abs(rad - r0) <= RADIUS_TOL * r0 + RADIUS_TOL_PX
+        if sel.sum() < MIN_ELONGATION * 2 * r0 * PIXELS_PER_LENGTH:
             continue
         sr, sc = rr[sel], cc[sel]
         g = _graph(sr, sc, mask.shape)
@@ -233,7 +333,7 @@ def _skeleton_bands(mask):
     kept = []
     for pts, r in bands:
         key = set(map(tuple, pts.astype(int)))
-        if any(len(key & k2) > 0.5 * len(key) for _, _, k2 in kept):
+        if any(len(key & k2) > DUPLICATE_OVERLAP * len(key) for _, _, k2 in kept):
             continue
         kept.append((pts, r, key))
     return [(p, r) for p, r, _ in kept]
@@ -249,7 +349,7 @@ def _tangents(path, window):
 
 def _exits(mask, points, directions, reach):
     """Distance (coarse px) from each point along its direction to the first pixel off the mask (NaN: none)."""
-    t = np.arange(0.0, reach, 0.5)
+    t = np.arange(0.0, reach, EXIT_STEP_PX)
     rows = np.rint(points[:, :1] + directions[:, :1] * t[None, :]).astype(int)
     cols = np.rint(points[:, 1:] + directions[:, 1:] * t[None, :]).astype(int)
     h, w = mask.shape
@@ -271,16 +371,16 @@ def _good_run(path, mask, radius):
     Returns (start index, stop index (exclusive), widths (N,)).
     """
     n = len(path)
-    win = max(2, int(round(radius)))
+    win = max(MIN_TANGENT_WINDOW, int(round(radius)))
     tan = _tangents(path, win)
     nrm = np.column_stack([-tan[:, 1], tan[:, 0]])
-    reach = 3.5 * radius + 4
+    reach = EXIT_REACH_RADII * radius + EXIT_REACH_PX
     w = _exits(mask, path, nrm, reach) + _exits(mask, path, -nrm, reach)
     core = w[n // 4: max(n // 4 + 1, 3 * n // 4)]
     med = float(np.nanmedian(core)) if np.isfinite(core).any() else 2 * radius
     wide_ok = np.isfinite(w) & (w <= WIDTH_JUMP * med) & (w >= med / WIDTH_JUMP)
     # a corner: the direction changes by more than MAX_TURN_RAD over two widths
-    k = max(2, int(round(2 * radius)))
+    k = max(MIN_TANGENT_WINDOW, int(round(2 * radius)))
     i = np.arange(n)
     a, b = tan[np.maximum(i - k // 2, 0)], tan[np.minimum(i + k // 2, n - 1)]
     turn = np.arccos(np.clip(np.sum(a * b, axis=1), -1, 1))
@@ -306,12 +406,12 @@ def _good_run(path, mask, radius):
 
 
 def _sample_colour(image, factor, path, radius):
-    """Median photo colour (C,) over the core of a band (central 60 %, within 0.4 of its radius)."""
+    """Median photo colour (C,) over the core of a band (:data:`COLOUR_CORE`, :data:`COLOUR_CORE_RADII`)."""
     n = len(path)
-    part = path[int(0.2 * n): max(int(0.2 * n) + 1, int(0.8 * n))]
-    tan = _tangents(part, max(2, int(round(radius))))
+    part = path[int(COLOUR_CORE[0] * n): max(int(COLOUR_CORE[0] * n) + 1, int(COLOUR_CORE[1] * n))]
+    tan = _tangents(part, max(MIN_TANGENT_WINDOW, int(round(radius))))
     nrm = np.column_stack([-tan[:, 1], tan[:, 0]])
-    u = np.linspace(-0.4, 0.4, 9) * radius
+    u = np.linspace(-COLOUR_CORE_RADII, COLOUR_CORE_RADII, COLOUR_SAMPLES_ACROSS) * radius
     pts = (part[:, None, :] + u[None, :, None] * nrm[:, None, :]).reshape(-1, 2)
     full = (pts + 0.5) * factor - 0.5
     vals = remap_points(image, full[:, 0], full[:, 1])
@@ -327,11 +427,12 @@ def _colour_mask(backdrop, fg, colour, path, radius):
     d_bg = float(np.median(backdrop.distance[core[:, 0], core[:, 1]]))
     # the tube's own colour spread (shading toward the silhouette, a highlight) stays well inside this,
     # jaws and platforms that merely differ from the backdrop do not
-    tol = max(10.0, 0.4 * d_bg)
+    tol = max(TUBE_COLOUR_MIN_DE, TUBE_COLOUR_TOL * d_bg)
     m = (fg & (d_tube < tol)).astype(np.uint8)
-    # close gaps narrower than a third of the radius (a glossy tube's highlight line), then open
-    kc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * max(1, int(radius / 3)) + 1,) * 2)
-    m = cv2.morphologyEx(cv2.morphologyEx(m, cv2.MORPH_CLOSE, kc), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    # close gaps narrower than a fraction of the radius (a glossy tube's highlight line), then open
+    kc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * max(1, int(radius / HIGHLIGHT_GAP_DIVISOR)) + 1,) * 2)
+    m = cv2.morphologyEx(cv2.morphologyEx(m, cv2.MORPH_CLOSE, kc), cv2.MORPH_OPEN,
+                         np.ones((COLOUR_OPEN_PX,) * 2, np.uint8))
     n, labels = cv2.connectedComponents(m, connectivity=8)
     hit = labels[core[:, 0], core[:, 1]]
     hit = hit[hit > 0]
@@ -340,10 +441,10 @@ def _colour_mask(backdrop, fg, colour, path, radius):
     return _fill_holes(labels == np.bincount(hit).argmax())
 
 
-def _near_border(points, radius, shape, margin=1.5):
+def _near_border(points, radius, shape, margin):
     h, w = shape
     d = np.minimum.reduce([points[:, 0], points[:, 1], h - 1 - points[:, 0], w - 1 - points[:, 1]])
-    return d <= margin * radius + 2
+    return d <= margin * radius + BORDER_MARGIN_PX
 
 
 def _candidate(image, backdrop, fg, path, radius):
@@ -359,11 +460,11 @@ def _candidate(image, backdrop, fg, path, radius):
 
     def along(b):
         d, _ = tree.query(b[0])
-        return float(np.mean(d <= max(radius, 3.0))), len(b[0])
+        return float(np.mean(d <= max(radius, ALONG_MIN_PX))), len(b[0])
 
     path2, r2 = max(bands, key=along)
     i0, i1, widths = _good_run(path2, mask, r2)
-    if i1 - i0 < 3:
+    if i1 - i0 < MIN_RUN_POINTS:
         return None
     seg = path2[i0:i1]
     length = float(np.sum(np.hypot(*np.diff(seg, axis=0).T))) + 2 * r2
@@ -374,8 +475,8 @@ def _candidate(image, backdrop, fg, path, radius):
     merged = (i0 > 0 and np.any(np.isfinite(widths[:i0])), i1 < n and np.any(np.isfinite(widths[i1:])))
     ends = np.array([seg[0], seg[-1]])
     # an end whose own face would lie off the image is cut off; one within a width of the border may be
-    cut = tuple(bool(v) for v in _near_border(ends, r2, mask.shape, margin=1.0))
-    near = tuple(bool(v) for v in _near_border(ends, r2, mask.shape, margin=2.5))
+    cut = tuple(bool(v) for v in _near_border(ends, r2, mask.shape, margin=CUT_MARGIN_RADII))
+    near = tuple(bool(v) for v in _near_border(ends, r2, mask.shape, margin=NEAR_MARGIN_RADII))
     wi = widths[i0:i1]
     radius = float(np.median(wi[np.isfinite(wi)]) / 2) if np.isfinite(wi).any() else r2
     return _Candidate(seg, radius, length, mask, colour, cut, merged, near)
@@ -385,7 +486,7 @@ def _same(a: _Candidate, b: _Candidate) -> bool:
     """Two candidates are one object when most of the shorter path lies within a radius of the other."""
     short, long_ = (a, b) if len(a.path) <= len(b.path) else (b, a)
     d, _ = cKDTree(long_.path).query(short.path)
-    return bool(np.mean(d <= max(short.radius, long_.radius)) > 0.5)
+    return bool(np.mean(d <= max(short.radius, long_.radius)) > SAME_OBJECT_SHARE)
 
 
 def _join(cands: list) -> list:
@@ -410,7 +511,7 @@ def _join(cands: list) -> list:
 
 def _joined(p: _Candidate, q: _Candidate):
     """p and q as one candidate, or None when they are not end-to-end pieces of one band."""
-    if abs(p.radius / q.radius - 1) > 0.2:
+    if abs(p.radius / q.radius - 1) > JOIN_RADIUS_TOL:
         return None
     r = max(p.radius, q.radius)
     cos = np.cos(JOIN_ANGLE_RAD)
@@ -419,10 +520,10 @@ def _joined(p: _Candidate, q: _Candidate):
         for qa in (q, q.reversed()):  # qa starts there
             gap = qa.path[0] - pa.path[-1]
             dist = float(np.linalg.norm(gap))
-            if dist > (MAX_CROSSING + 1.0) * 2 * r:
+            if dist > (MAX_CROSSING + JOIN_SLACK_WIDTHS) * 2 * r:
                 continue
-            tp = _tangents(pa.path[-int(min(len(pa.path), 3 * r)):], max(2, int(r)))[-1]
-            tq = _tangents(qa.path[: int(min(len(qa.path), 3 * r))], max(2, int(r)))[0]
+            tp = _tangents(pa.path[-int(min(len(pa.path), END_CHORD_RADII * r)):], max(MIN_TANGENT_WINDOW, int(r)))[-1]
+            tq = _tangents(qa.path[: int(min(len(qa.path), END_CHORD_RADII * r))], max(MIN_TANGENT_WINDOW, int(r)))[0]
             u = gap / max(dist, 1e-9)
             if tp @ tq > cos and (dist < r or (tp @ u > cos and tq @ u > cos)):
                 if best is None or dist < best[0]:
@@ -443,20 +544,20 @@ def _held(c: _Candidate, fg: np.ndarray) -> bool:
     if c.merged_ends[0]:
         return True
     r = c.radius
-    tan = _tangents(c.path[: int(min(len(c.path), 3 * r))], max(2, int(r)))[0]
+    tan = _tangents(c.path[: int(min(len(c.path), END_CHORD_RADII * r))], max(MIN_TANGENT_WINDOW, int(r)))[0]
     h, w = fg.shape
     rr, cc = np.mgrid[0:h, 0:w]
     d = np.stack([rr - c.path[0, 0], cc - c.path[0, 1]], axis=-1)
     along = d @ tan  # negative: beyond the clamp end
     across = d @ np.array([-tan[1], tan[0]])
-    near = (along > -3.0 * r) & (along < 0.5 * r) & (np.abs(across) < 2.5 * r)
+    near = (along > -HELD_BEHIND_RADII * r) & (along < HELD_AHEAD_RADII * r) & (np.abs(across) < HELD_ACROSS_RADII * r)
     # the band's own body: within a little more than its radius of its path (jaws of the tube's colour
     # belong to its colour mask, not to its body)
     path_img = np.zeros(fg.shape, np.uint8)
     cv2.polylines(path_img, [np.round(c.path[:, ::-1]).astype(np.int32)], False, 1, thickness=1)
-    body = cv2.distanceTransform(1 - path_img, cv2.DIST_L2, 3) <= 1.25 * r
+    body = cv2.distanceTransform(1 - path_img, cv2.DIST_L2, 3) <= BODY_RADII * r
     other = fg & ~body & near
-    return bool(other.sum() > 0.1 * near.sum())
+    return bool(other.sum() > HELD_MIN_SHARE * near.sum())
 
 
 def _clamp_key(clamp):
@@ -500,7 +601,7 @@ def find_band(image: np.ndarray, backdrop: Backdrop, *, clamp: str = "left", dia
                           "band of constant width)")
     cands = []
     # the longest few bands wide enough to be a tube (a mat's printed lines are long but thin)
-    raw = [b for b in raw if 2 * b[1] * backdrop.factor >= MIN_WIDTH_PX][:6]
+    raw = [b for b in raw if 2 * b[1] * backdrop.factor >= MIN_WIDTH_PX][:MAX_CANDIDATES]
     for path, radius in raw:
         c = _candidate(image, backdrop, fg, path, radius)
         # a band narrower than a few pixels is a printed line or a cable, not a measurable tube; and one
@@ -526,7 +627,7 @@ def find_band(image: np.ndarray, backdrop: Backdrop, *, clamp: str = "left", dia
         whole = fits or whole
     if clamp_point_px is not None and whole:
         cp = (np.asarray(clamp_point_px, float) + 0.5) / f - 0.5
-        near = [c for c in whole if np.linalg.norm(c.path[0] - cp) <= 4 * c.radius + 3]
+        near = [c for c in whole if np.linalg.norm(c.path[0] - cp) <= CLAMP_POINT_RADII * c.radius + CLAMP_POINT_PX]
         whole = near or whole
     if not whole:
         c = max(oriented, key=lambda c: c.length)
@@ -569,12 +670,12 @@ def smooth_path(points: np.ndarray, *, spacing_px: float, window_px: float) -> n
     """
     seg = np.hypot(*np.diff(points, axis=0).T)
     s = np.concatenate([[0.0], np.cumsum(seg)])
-    n = max(4, int(s[-1] / spacing_px) + 1)
+    n = max(MIN_PATH_POINTS, int(s[-1] / spacing_px) + 1)
     si = np.linspace(0, s[-1], n)
     p = np.column_stack([np.interp(si, s, points[:, 0]), np.interp(si, s, points[:, 1])])
     sigma = window_px / spacing_px
-    if sigma > 0.5 and n > 8:
-        k = int(3 * sigma)
+    if sigma > MIN_SMOOTH_SIGMA and n > MIN_SMOOTH_POINTS:
+        k = int(GAUSS_TRUNCATE_SIGMAS * sigma)
         x = np.arange(-k, k + 1)
         g = np.exp(-0.5 * (x / sigma) ** 2)
         g /= g.sum()
