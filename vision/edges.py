@@ -37,7 +37,7 @@ LINE_PX = 6.0
 #: edges in one (a line or a fixture touching it); a clean blurred step gives a few hundredths.
 MAX_STEP_ASYMMETRY_PX = 0.5
 #: An edge whose rise (quarter to three-quarter level) is wider than this factor times the photo's typical
-#: one (plus 0.3 px) has something merged into it.
+#: one (plus :data:`RAMP_SLACK_PX`) has something merged into it.
 RAMP_TOLERANCE = 1.4
 #: A backdrop print is learnt from pixels that differ from the plain sheet by at least this (flat-fielded),
 #: and only when its colour direction is this far from the tube's (deg): closer, unmixing amplifies noise.
@@ -48,6 +48,72 @@ PRINT_MIN_ANGLE_DEG = 20.0
 STEP_CONTRAST_MIN = 0.15
 #: A line worth removing changes a profile by at least this (in units of the tube-backdrop contrast).
 LINE_DEPTH = 0.08
+#: ... and only where the filter changed it within this many windows inside the coarse edge and this many
+#: outside (a line next to the silhouette blurs into it from either side; further out it does not move it) ...
+LINE_WINDOWS_INSIDE = 2
+LINE_WINDOWS_OUTSIDE = 3
+#: ... and by more than this many noise sigmas: a close lifts a noisy profile's dips by a few sigmas itself.
+LINE_NOISE_SIGMAS = 5.0
+#: A print is learnt from ring samples within this of the plain sheet and beyond this from the tube (in
+#: tube-backdrop units): the backdrop and its print, not fixtures or the tube reaching into the ring ...
+PRINT_RING_MAX = 0.8
+PRINT_RING_TUBE_MIN = 0.5
+#: ... when at least this many such samples are left (fewer cannot tell a print's direction from noise) ...
+PRINT_MIN_SAMPLES = 50
+#: ... from those that stand out from the sheet by :data:`PRINT_MIN` and this many noise sigmas ...
+PRINT_NOISE_SIGMAS = 6.0
+#: ... of which there must be this many, and this fraction of the samples: else there is no print.
+PRINT_MIN_STRONG = 20
+PRINT_MIN_STRONG_FRACTION = 0.02
+#: The silhouette's steepest rise is sought within this fraction of the expected radius (the coarse radius is
+#: good to a coarse pixel, and the tube's width changes along a designed part) ...
+RISE_SPREAD = 0.3
+#: ... and this far beyond it either way (px), but not within the area window plus this many samples of the
+#: profile's start (the window and the slope must fit inside the profile) ...
+RISE_SEARCH_PX = 4.0
+RISE_START_SAMPLES = 4
+#: ... where the profile climbs by at least this across the area window (tube-backdrop units): a shading
+#: ramp or a highlight's flank climbs less over a window than the silhouette.
+MIN_RISE = 0.3
+#: The rise's slope is taken over +- this (px): a pixel in all, robust to the samples' noise, sharp enough to
+#: tell the edge from a shading ramp.
+SLOPE_HALF_SPAN_PX = 0.5
+#: The inside and outside levels of an edge are medians over this (px) just beyond the area window.
+LEVEL_PX = 1.0
+#: Beyond an edge the outside is flat when it varies by at most this fraction of the edge's contrast (noise
+#: and slow light stay inside; another object's blurred edge close by does not).
+CLEAN_FLATNESS = 0.12
+#: A profile must run this many windows past the coarse edge for the edge to count (room for its flat
+#: outside).
+CROSSING_REACH_WINDOWS = 3
+#: The ramp check adds this (px) to :data:`RAMP_TOLERANCE` times the typical ramp (the ramps of a very sharp
+#: photo differ by a fraction of a pixel with the noise) ...
+RAMP_SLACK_PX = 0.3
+#: ... and applies only with more than this many edges to take the typical ramp from.
+MIN_RAMPS = 10
+#: The edge profiles reach this many half widths (plus px) out from the centreline: past an edge where the
+#: coarse width undershoots it, with room for the outside's flat windows.
+REACH_HALF_WIDTHS = 1.6
+REACH_PX = 8.0
+#: The profile must stay up past a silhouette edge for this fraction of the half width, at most this many px
+#: and at least this many samples: a highlight inside the tube or a thin line drops again sooner.
+STAY_HALF_WIDTHS = 0.3
+STAY_MAX_PX = 8.0
+MIN_STAY_SAMPLES = 3
+#: An edge this many area windows or fewer before where the profile leaves the image is the border's.
+BORDER_WINDOWS = 4
+#: A face with fewer points than this has no direction to speak of.
+MIN_FACE_POINTS = 3
+#: A face's scatter counts as at least this (px) for its angle's standard error: a line fit to a few clean
+#: points can scatter next to nothing, which would weigh it far above what a real face is good to.
+FACE_RMS_FLOOR_PX = 0.05
+#: A robust line drops points beyond this many robust sigmas of its distances ...
+ROBUST_LINE_SIGMAS = 3.0
+#: ... but keeps those within this (px: a clean face's points scatter by a few hundredths, so three sigmas
+#: of them alone would drop good ones) ...
+ROBUST_LINE_FLOOR_PX = 0.1
+#: ... refitting at most this many times (it settles in one or two).
+ROBUST_LINE_ROUNDS = 4
 
 
 class ProfileSampler:
@@ -99,13 +165,13 @@ class ProfileSampler:
         col = col[np.all(np.isfinite(col), axis=1)]
         dev = col - 1.0
         # keep the backdrop and its print, not fixtures or the tube that reach into the ring
-        dev = dev[(np.linalg.norm(dev, axis=1) < 0.8 * self.contrast)
-                  & (np.linalg.norm(col - self.tube, axis=1) > 0.5 * self.contrast)]
-        if len(dev) < 50:
+        dev = dev[(np.linalg.norm(dev, axis=1) < PRINT_RING_MAX * self.contrast)
+                  & (np.linalg.norm(col - self.tube, axis=1) > PRINT_RING_TUBE_MIN * self.contrast)]
+        if len(dev) < PRINT_MIN_SAMPLES:
             return
         # the print's pixels stand out from the plain sheet's noise: their principal direction is its colour
-        strong = dev[np.linalg.norm(dev, axis=1) > max(PRINT_MIN, 6.0 * self.noise * self.contrast)]
-        if len(strong) < max(20, 0.02 * len(dev)):
+        strong = dev[np.linalg.norm(dev, axis=1) > max(PRINT_MIN, PRINT_NOISE_SIGMAS * self.noise * self.contrast)]
+        if len(strong) < max(PRINT_MIN_STRONG, PRINT_MIN_STRONG_FRACTION * len(dev)):
             return
         _, sv, vt = np.linalg.svd(strong, full_matrices=False)
         u = vt[0]
@@ -179,16 +245,17 @@ def where_lines(raw: np.ndarray, filtered: np.ndarray, coarse: np.ndarray, *, no
     """(K, M) profiles: the filtered row where the filter removed a line near the edge, else the raw row.
 
     The filter is exact on a clean edge but not on a noisy one (a close lifts the noise's dips), so it is
-    used only where a line is there to remove: within one window inside and three outside the coarse edge,
-    the filter changed the profile by more than ``LINE_DEPTH`` and five noise sigmas.
+    used only where a line is there to remove: within ``LINE_WINDOWS_INSIDE`` windows inside and
+    ``LINE_WINDOWS_OUTSIDE`` outside the coarse edge, the filter changed the profile by more than ``LINE_DEPTH``
+    and ``LINE_NOISE_SIGMAS`` noise sigmas.
     """
     k, m = raw.shape
     kw = int(round(window_px / step))
     c = np.where(np.isfinite(coarse), coarse, -10 * m).astype(int)
     idx = np.arange(m)[None, :]
-    near = (idx >= c[:, None] - 2 * kw) & (idx <= c[:, None] + 3 * kw)
+    near = (idx >= c[:, None] - LINE_WINDOWS_INSIDE * kw) & (idx <= c[:, None] + LINE_WINDOWS_OUTSIDE * kw)
     change = np.max(np.where(near, np.abs(filtered - raw), 0.0), axis=1)
-    line = change > max(LINE_DEPTH, 5.0 * noise)
+    line = change > max(LINE_DEPTH, LINE_NOISE_SIGMAS * noise)
     return np.where(line[:, None], filtered, raw)
 
 
@@ -213,10 +280,10 @@ def upward_crossing_near(prof: np.ndarray, level: float, expected_idx: float, *,
     return np.where(ok, j.astype(float), np.nan)
 
 
-def steepest_rise(prof: np.ndarray, expected_idx: float, *, stay: int, spread: float = 0.3,
-                  min_rise: float = 0.3) -> np.ndarray:
+def steepest_rise(prof: np.ndarray, expected_idx: float, *, stay: int, spread: float = RISE_SPREAD,
+                  min_rise: float = MIN_RISE) -> np.ndarray:
     """Index (K,) of the silhouette along (K, M) profiles: the steepest rise within ``spread`` of the expected
-    radius (and 4 px), where the profile climbs by ``min_rise`` across the area window and stays up for
+    radius (and ``RISE_SEARCH_PX``), where the profile climbs by ``min_rise`` across the area window and stays up for
     ``stay`` samples; NaN where there is none.
 
     The silhouette is the sharpest change across the tube: a tube shaded toward its rim (a light tube on a
@@ -225,12 +292,12 @@ def steepest_rise(prof: np.ndarray, expected_idx: float, *, stay: int, spread: f
     """
     k, m = prof.shape
     kw = int(round(WINDOW_PX / STEP_PX))
-    lo = int(max(kw + 4, (1.0 - spread) * expected_idx - 4.0 / STEP_PX))
-    hi = int(min(m - kw - stay - 1, (1.0 + spread) * expected_idx + 4.0 / STEP_PX))
+    lo = int(max(kw + RISE_START_SAMPLES, (1.0 - spread) * expected_idx - RISE_SEARCH_PX / STEP_PX))
+    hi = int(min(m - kw - stay - 1, (1.0 + spread) * expected_idx + RISE_SEARCH_PX / STEP_PX))
     if hi <= lo:
         return np.full(k, np.nan)
     # slope over a pixel: robust to the samples' noise, sharp enough to tell the edge from a shading ramp
-    d = int(round(0.5 / STEP_PX))
+    d = int(round(SLOPE_HALF_SPAN_PX / STEP_PX))
     slope = prof[:, lo + d:hi + d] - prof[:, lo - d:hi - d]
     j = lo + np.argmax(slope, axis=1)
     rows = np.arange(k)
@@ -287,7 +354,7 @@ def profile_crossings(prof: np.ndarray, coarse: np.ndarray, *, window_px: float 
     ok = np.isfinite(coarse)
     cidx = np.where(ok, coarse, 0).round().astype(int)
     kw = int(round(window_px / step))
-    k1 = int(round(1.0 / step))
+    k1 = int(round(LEVEL_PX / step))
     rows = np.arange(k)[:, None]
 
     def take(lo, n):
@@ -302,8 +369,8 @@ def profile_crossings(prof: np.ndarray, coarse: np.ndarray, *, window_px: float 
     area = (np.sum(q, axis=1) - 0.5 * (q[:, 0] + q[:, -1])) * step
     pos = (cidx - kw) * step + area
     around = take(cidx + kw, clean_windows * kw + 1)
-    clean = np.ptp(around, axis=1) <= 0.12 * np.abs(contrast)
-    inrange = (cidx - kw - k1 >= 0) & (cidx + 3 * kw < m)
+    clean = np.ptp(around, axis=1) <= CLEAN_FLATNESS * np.abs(contrast)
+    inrange = (cidx - kw - k1 >= 0) & (cidx + CROSSING_REACH_WINDOWS * kw < m)
     good = ok & clean & inrange & np.isfinite(pos) & (np.abs(contrast) > 1e-6) & _step_shaped(q, step)
     return np.where(good, pos, np.nan), contrast, outside
 
@@ -330,7 +397,8 @@ def _step_shaped(q: np.ndarray, step: float) -> np.ndarray:
     asym = np.abs((x25 - x50) - (x50 - x75))
     ramp = x25 - x75
     # and it is as sharp as the photo's blur: a line touching the silhouette smears the step out
-    sharp = ramp <= RAMP_TOLERANCE * np.nanmedian(ramp) + 0.3 if np.isfinite(ramp).sum() > 10 else np.isfinite(ramp)
+    sharp = (ramp <= RAMP_TOLERANCE * np.nanmedian(ramp) + RAMP_SLACK_PX if np.isfinite(ramp).sum() > MIN_RAMPS
+             else np.isfinite(ramp))
     return np.isfinite(asym) & (asym <= MAX_STEP_ASYMMETRY_PX) & sharp
 
 
@@ -345,7 +413,8 @@ def normal_edges(sampler: ProfileSampler, points: np.ndarray, normals: np.ndarra
     normals : (K, 2) float
         Unit normals [row, col] at the stations.
     half_width_px : float, px
-        Expected half width (the profile reaches 1.6 times it, plus 8 px); the crossing nearest it is taken.
+        Expected half width (the profile reaches ``REACH_HALF_WIDTHS`` times it, plus ``REACH_PX``); the
+        crossing nearest it is taken.
 
     Returns
     -------
@@ -356,9 +425,9 @@ def normal_edges(sampler: ProfileSampler, points: np.ndarray, normals: np.ndarra
     outside_plus, outside_minus : (K,) float
         Level just outside each edge, in ``g`` (1 on the backdrop; to check it is the backdrop).
     """
-    reach = 1.6 * half_width_px + 8.0
+    reach = REACH_HALF_WIDTHS * half_width_px + REACH_PX
     t = np.arange(0.0, reach, STEP_PX)
-    stay = max(3, int(min(0.3 * half_width_px, 8.0) / STEP_PX))
+    stay = max(MIN_STAY_SAMPLES, int(min(STAY_HALF_WIDTHS * half_width_px, STAY_MAX_PX) / STEP_PX))
     res = []
     for sign in (1.0, -1.0):
         rows = points[:, 0:1] + sign * normals[:, 0:1] * t[None, :]
@@ -370,7 +439,7 @@ def normal_edges(sampler: ProfileSampler, points: np.ndarray, normals: np.ndarra
         coarse = steepest_rise(filtered, half_width_px / STEP_PX, stay=stay)
         # ... but an edge found there is the border's, not the tube's
         first_off = np.where(off.any(axis=1), np.argmax(off, axis=1), len(t))
-        coarse = np.where(coarse >= first_off - 4 * int(round(WINDOW_PX / STEP_PX)), np.nan, coarse)
+        coarse = np.where(coarse >= first_off - BORDER_WINDOWS * int(round(WINDOW_PX / STEP_PX)), np.nan, coarse)
         prof = where_lines(raw, filtered, coarse, noise=sampler.noise)
         pos, con, out = profile_crossings(prof, coarse)
         res.append((points + sign * normals * pos[:, None], con, out))
@@ -410,10 +479,10 @@ class EndFace:
     def angle_sigma_rad(self) -> float:
         """Standard error of the face line's direction (rad), from its scatter and extent."""
         k = len(self.points)
-        if k < 3:
+        if k < MIN_FACE_POINTS:
             return np.inf
         extent = float(np.ptp((self.points - self.point) @ np.array([-self.normal[1], self.normal[0]])))
-        return float(max(self.rms_px, 0.05) / max(extent, 1.0) * np.sqrt(12.0 / k))
+        return float(max(self.rms_px, FACE_RMS_FLOOR_PX) / max(extent, 1.0) * np.sqrt(12.0 / k))
 
 
 def fit_line(points: np.ndarray):
@@ -425,19 +494,20 @@ def fit_line(points: np.ndarray):
     return c, n, rms
 
 
-def robust_line(points: np.ndarray, *, min_points: int = 5, floor_px: float = 0.1):
+def robust_line(points: np.ndarray, *, min_points: int = 5, floor_px: float = ROBUST_LINE_FLOOR_PX):
     """:func:`fit_line` dropping outliers (a corner caught by a fixture, a profile along a highlight's flank)
-    until none is left: points farther than three robust sigmas (at least ``floor_px``) from the line.
+    until none is left (at most :data:`ROBUST_LINE_ROUNDS` rounds): points farther than
+    :data:`ROBUST_LINE_SIGMAS` robust sigmas (at least ``floor_px``) from the line.
 
     Returns (centroid, unit normal, rms, kept points) or None when fewer than ``min_points`` remain.
     """
     if len(points) < min_points:
         return None
     keep = np.ones(len(points), bool)
-    for _ in range(4):
+    for _ in range(ROBUST_LINE_ROUNDS):
         c, nn, rms = fit_line(points[keep])
         dist = np.abs((points - c) @ nn)
-        new = dist <= max(3.0 * MAD_TO_SIGMA * float(np.median(dist[keep])), floor_px)
+        new = dist <= max(ROBUST_LINE_SIGMAS * MAD_TO_SIGMA * float(np.median(dist[keep])), floor_px)
         if new.sum() < min_points or np.array_equal(new, keep):
             break
         keep = new
