@@ -26,6 +26,58 @@ from vision.errors import FitError
 
 _GRID = 1025  # integration nodes along the curve
 _NEFF = 2.0  # points per independent edge error (see fit_rod)
+#: Newton steps re-projecting the points' feet at each evaluation: the feet move little between LM steps, so
+#: a few settle them to far below the points' scatter.
+FOOT_NEWTON_STEPS = 3
+#: Feet may lie a little beyond the ends (fractions of the length), where the curve goes on straight along
+#: the end tangent: points just past an end face still pull on its tangent, not on a clipped foot.
+FOOT_V_MIN, FOOT_V_MAX = -0.02, 1.02
+#: Levenberg-Marquardt stops after this many steps (a cap, not a tolerance: chosen on the benches in tests/vision) ...
+LM_MAX_ITERATIONS = 40
+#: ... starting from this damping, divided by this on a step that lowers the cost (down to the floor) and
+#: multiplied by this on one that does not; past the ceiling no step helps and it stops ...
+LM_LAMBDA_START = 1e-4
+LM_LAMBDA_DOWN = 4
+LM_LAMBDA_MIN = 1e-9
+LM_LAMBDA_UP = 8
+LM_LAMBDA_MAX = 1e8
+#: ... as it does when a step moves the start point and length by less than this fraction of the length and
+#: the coefficients by less than this (rad): far below what the points resolve.
+LM_STEP_TOL_LENGTH = 1e-7
+LM_STEP_TOL_COEF = 1e-9
+#: The damping's diagonal gets this fraction of its trace, so that a parameter the points do not see (a
+#: coefficient on a short tube) is still damped.
+LM_DIAG_FLOOR = 1e-12
+#: Each end-face constraint weighs this times sqrt(N) (like many points): the curve must end on the faces.
+END_CONSTRAINT_WEIGHT = 10.0
+#: The Huber scale is at least this many robust sigmas of the first residuals (on top of ``huber``): a noisy
+#: photo's points are not all strays.
+HUBER_SIGMAS = 2.5
+#: The correlation length sums the residuals' autocorrelation up to this many lags, and up to a quarter
+#: (length over this) of the sequence: beyond, too few pairs estimate it ...
+MAX_LAG = 60
+LAG_DIVISOR = 4
+#: ... stopping where it falls below this (noise about 0 beyond the correlated stretch) ...
+RHO_CUTOFF = 0.05
+#: ... and needs at least this many residuals.
+MIN_RESIDUALS = 8
+#: See fit_rod's ``face_tolerance_rad``: an order whose end tangents leave a face this far off square is
+#: passed over when another fits square (the faces are cut and held square; a high order can swing its end).
+FACE_TOLERANCE_RAD = np.deg2rad(0.5)
+#: A fit needs this many times (max_degree + 3) points: fewer leave the highest order tried unconstrained.
+MIN_POINTS_PER_PARAM = 3
+#: The default Huber scale, as a fraction of the tube's length.
+HUBER_FRACTION = 1e-3
+#: The first guess of the tangent angle takes chords over this fraction (1 / this) of the points either side:
+#: midpoints are too noisy point to point ...
+CHORD_DIVISOR = 20
+#: ... fitted by a series of at most this order (a first guess only; the fit raises the order).
+MAX_INIT_DEGREE = 3
+#: A residual counts in the order's BIC at most this many Huber scales: a few strays must not pick the order.
+RSS_CLIP_HUBERS = 3
+#: The BIC's effective point count is at least this many per parameter, so that a heavily correlated photo
+#: still weighs its fit against its parameters.
+MIN_NEFF_PER_PARAM = 4.0
 
 
 @dataclass(frozen=True)
@@ -98,11 +150,11 @@ def _interp_rows(table, v):
 
 def _feet(points, c0, length, g, th, v):
     """Re-project points onto the curve: Newton steps on v from the previous feet."""
-    for _ in range(3):
+    for _ in range(FOOT_NEWTON_STEPS):
         p = c0 + length * _interp_rows(g, v)
         a = _interp_rows(th, v)
         t = np.column_stack([np.cos(a), np.sin(a)])
-        v = np.clip(v + np.sum((points - p) * t, axis=1) / length, -0.02, 1.02)
+        v = np.clip(v + np.sum((points - p) * t, axis=1) / length, FOOT_V_MIN, FOOT_V_MAX)
     return v
 
 
@@ -144,24 +196,24 @@ def _prior_rows(priors, k):
     return np.array(rows).reshape(-1, k + 4), np.array(target)
 
 
-def _solve(points, v, c0, length, coef, q0, n0, q1, n1, huber, iters=40, priors=()):
+def _solve(points, v, c0, length, coef, q0, n0, q1, n1, huber, iters=LM_MAX_ITERATIONS, priors=()):
     """Levenberg-Marquardt on (c0, L, coef), feet re-projected at every evaluation, Huber-weighted."""
     k = len(coef) - 1
     basis = _basis(k)
     n = len(points)
-    wc = 10.0 * np.sqrt(n)  # each end constraint weighs like many points
+    wc = END_CONSTRAINT_WEIGHT * np.sqrt(n)
     x = np.concatenate([c0, [length], coef])
     j_p, t_p = _prior_rows(priors, k)
     v, r, jac, e, j_e = _evaluate(points, v, x[:2], x[2], x[3:], basis, q0, n0, q1, n1)
-    cut = max(huber, 2.5 * MAD_TO_SIGMA * float(np.median(np.abs(r))))
+    cut = max(huber, HUBER_SIGMAS * MAD_TO_SIGMA * float(np.median(np.abs(r))))
     cost = _huber_cost(r, e, cut, wc) + float(np.sum((j_p @ x - t_p) ** 2))
-    lam = 1e-4
+    lam = LM_LAMBDA_START
     for _ in range(iters):
         w = np.where(np.abs(r) <= cut, 1.0, cut / np.maximum(np.abs(r), 1e-300))
         rp = j_p @ x - t_p
         jtj = (jac * w[:, None]).T @ jac + wc * wc * j_e.T @ j_e + j_p.T @ j_p
         grad = (jac * w[:, None]).T @ r + wc * wc * j_e.T @ e + j_p.T @ rp
-        diag = np.diag(jtj).copy() + 1e-12 * np.trace(jtj)
+        diag = np.diag(jtj).copy() + LM_DIAG_FLOOR * np.trace(jtj)
         while True:
             try:
                 step = np.linalg.solve(jtj + lam * np.diag(diag), -grad)
@@ -175,17 +227,18 @@ def _solve(points, v, c0, length, coef, q0, n0, q1, n1, huber, iters=40, priors=
                 ok = np.isfinite(cn) and cn <= cost
             if ok:
                 x, v, r, jac, e, j_e, cost = xn, vn, rn, jn, en, jen, cn
-                lam = max(lam / 4, 1e-9)
+                lam = max(lam / LM_LAMBDA_DOWN, LM_LAMBDA_MIN)
                 break
-            lam *= 8
-            if lam > 1e8:
+            lam *= LM_LAMBDA_UP
+            if lam > LM_LAMBDA_MAX:
                 break
-        if lam > 1e8 or (np.max(np.abs(step[:3])) < 1e-7 * x[2] and np.max(np.abs(step[3:])) < 1e-9):
+        if lam > LM_LAMBDA_MAX or (np.max(np.abs(step[:3])) < LM_STEP_TOL_LENGTH * x[2]
+                                   and np.max(np.abs(step[3:])) < LM_STEP_TOL_COEF):
             break
     return x[:2], float(x[2]), x[3:], v, r
 
 
-def correlation_length(residuals: np.ndarray, *, max_lag: int = 60) -> float:
+def correlation_length(residuals: np.ndarray, *, max_lag: int = MAX_LAG) -> float:
     """Points per independent error in a sequence of residuals: the integrated autocorrelation time.
 
     Clean edges err independently every couple of points (blur, the pixel grid); a printed grid's lines or
@@ -195,12 +248,12 @@ def correlation_length(residuals: np.ndarray, *, max_lag: int = 60) -> float:
     r = np.asarray(residuals, float)
     r = r - np.median(r)
     v = float(np.sum(r * r))
-    if len(r) < 8 or v <= 0:
+    if len(r) < MIN_RESIDUALS or v <= 0:
         return _NEFF
     tau = 1.0
-    for k in range(1, min(max_lag, len(r) // 4)):
+    for k in range(1, min(max_lag, len(r) // LAG_DIVISOR)):
         rho = float(np.sum(r[:-k] * r[k:])) / v
-        if rho < 0.05:
+        if rho < RHO_CUTOFF:
             break
         tau += 2.0 * rho
     return float(max(_NEFF, tau))
@@ -213,7 +266,7 @@ def _face_misfit(theta, normal):
 
 def fit_rod(points: np.ndarray, *, s_init: np.ndarray, length_init: float, start_line: tuple, end_line: tuple,
             min_degree: int = 2, max_degree: int = 8, huber: float | None = None,
-            face_tolerance_rad: float = np.deg2rad(0.5), start_angle: tuple | None = None,
+            face_tolerance_rad: float = FACE_TOLERANCE_RAD, start_angle: tuple | None = None,
             end_angle: tuple | None = None, point_sigma: float | None = None,
             points_per_error: float = _NEFF) -> RodFit:
     """Fit the rod model to ordered centerline points between two end-face lines.
@@ -231,7 +284,7 @@ def fit_rod(points: np.ndarray, *, s_init: np.ndarray, length_init: float, start
     min_degree, max_degree : int
         Range of the angle series' order; the order is chosen by BIC.
     huber : float, optional
-        Residual size (points' unit) beyond which points are down-weighted; default 1e-3 of the length.
+        Residual size (points' unit) beyond which points are down-weighted; default ``HUBER_FRACTION`` of the length.
     face_tolerance_rad : float, rad
         An order whose end tangents leave either end face more than this off square is passed over when
         another order fits square: the faces are cut (tip) and held (jaws) square to the axis, while a
@@ -255,18 +308,18 @@ def fit_rod(points: np.ndarray, *, s_init: np.ndarray, length_init: float, start
     """
     points = np.asarray(points, float)
     n = len(points)
-    if n < 3 * (max_degree + 3):
+    if n < MIN_POINTS_PER_PARAM * (max_degree + 3):
         raise FitError(f"only {n} edge points along the tube; the silhouette is too short or too broken to fit")
     q0, n0 = (np.asarray(v_, float) for v_ in start_line)
     q1, n1 = (np.asarray(v_, float) for v_ in end_line)
     length = float(length_init)
-    hub = float(huber) if huber is not None else 1e-3 * length
+    hub = float(huber) if huber is not None else HUBER_FRACTION * length
     v = np.clip(np.asarray(s_init, float) / length, 0.0, 1.0)
-    kk = max(1, n // 20)  # chords over a twentieth of the tube: midpoints are too noisy point to point
+    kk = max(1, n // CHORD_DIVISOR)
     i = np.arange(n)
     d = points[np.minimum(i + kk, n - 1)] - points[np.maximum(i - kk, 0)]
     ang = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
-    coef = C.chebfit(2 * v - 1, ang, min(min_degree, 3))
+    coef = C.chebfit(2 * v - 1, ang, min(min_degree, MAX_INIT_DEGREE))
     c0 = points[0] - (points[0] - q0) @ n0 * n0
     c0 = c0 - (c0 - q0) @ n0 * n0
     sig = float(point_sigma) if point_sigma is not None else hub
@@ -284,10 +337,10 @@ def fit_rod(points: np.ndarray, *, s_init: np.ndarray, length_init: float, start
         c0_k, len_k, coef_k, v_k, r_k = _solve(points, v, c0, length, start, q0, n0, q1, n1, hub, priors=priors)
         if not (np.isfinite(len_k) and len_k > 0 and np.all(np.isfinite(coef_k))):
             continue
-        rss = float(np.sum(np.minimum(r_k**2, (3 * hub) ** 2)))
+        rss = float(np.sum(np.minimum(r_k**2, (RSS_CLIP_HUBERS * hub) ** 2)))
         # edge errors are correlated over several pixels (blur, pixel-grid phase), so the points carry far
         # less independent information than their number: BIC on an effective count keeps the order honest
-        n_eff = max(n / points_per_error, 4.0 * (k + 4))
+        n_eff = max(n / points_per_error, MIN_NEFF_PER_PARAM * (k + 4))
         bic = n_eff * np.log(rss / n + 1e-300) + (k + 4) * np.log(n_eff)
         if best is None or bic < best[0]:
             best = (bic, c0_k, len_k, coef_k, v_k, r_k)
