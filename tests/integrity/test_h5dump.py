@@ -65,8 +65,9 @@ def test_the_pinned_format_is_what_makes_h5dump_read_the_photo(tmp_path):
                              fletcher32=True)
     rc, out = _dump(pinned)
     assert rc == 0 and not _FAILURE.search(out), out[-2000:]
-    if h5py.version.hdf5_version_tuple < (2, 0, 0):
-        pytest.skip("h5py bundles an HDF5 older than 2.0, whose 'latest' format the 1.10 tools may read")
+    # the control itself: without the pin, these tools cannot read the photo.  If this starts to fail, the
+    # HDF5 that h5py bundles or the h5dump installed has changed; re-check which format the pin needs.
     rc, out = _dump(latest)
-    if rc == 0 and not _FAILURE.search(out):
-        pytest.skip("this h5dump reads HDF5 2.0 'latest' files: the pin is no longer needed for it")
+    assert rc != 0 or _FAILURE.search(out), (
+        f"h5dump now reads the 'latest' format of h5py's HDF5 {h5py.version.hdf5_version}: the pin "
+        "(dataset.schema.HDF5_LIBVER) may no longer be needed for these tools")

@@ -64,19 +64,28 @@ PATHS = ["/campaigns", "/campaigns/{name}", "/campaigns/{name}/samples", "/campa
          "/campaigns/{name}/tests/{test_id}/photo.png", "/campaigns/{name}/tests/{test_id}/overlay.png", "/models"]
 
 
+#: The routes without path or query parameters (no negative cases: nothing to break).
+UNPARAMETERISED = ("/campaigns", "/models")
+
+
 def test_the_schema_has_exactly_these_routes(api_schema):
     assert sorted(r.ok().path for r in api_schema.get_all_operations()) == sorted(PATHS)
+    for path in UNPARAMETERISED:
+        operation = api_schema[path]["GET"]
+        assert not operation.path_parameters and not operation.query, path
 
 
 # Hypothesis driven directly by each operation's strategy: schemathesis's own pytest loader
 # (schemathesis.pytest.from_fixture) fails under pytest 9.2: tests/integrity/repro_schemathesis_from_fixture.py
 @pytest.mark.filterwarnings("ignore:Using `httpx` with `starlette.testclient` is deprecated")
-@pytest.mark.parametrize("mode", [GenerationMode.POSITIVE, GenerationMode.NEGATIVE], ids=lambda m: m.value)
-@pytest.mark.parametrize("path", PATHS)
+@pytest.mark.parametrize("path, mode", [(p, GenerationMode.POSITIVE) for p in PATHS]
+                         # negative cases break parameters: only routes that have some
+                         + [(p, GenerationMode.NEGATIVE) for p in PATHS if p not in UNPARAMETERISED],
+                         ids=lambda v: v.value if isinstance(v, GenerationMode) else v)
 def test_generated_requests_pass_every_check(api_schema, path, mode):
     operation = api_schema[path]["GET"]
-    if mode is GenerationMode.NEGATIVE and not operation.path_parameters and not operation.query:
-        pytest.skip("no parameters to break")
+    if mode is GenerationMode.NEGATIVE:
+        assert operation.path_parameters or operation.query, f"{path} has no parameters to break"
 
     @given(case=operation.as_strategy(generation_mode=mode))
     @settings(max_examples=MAX_EXAMPLES, deadline=None, database=None,
