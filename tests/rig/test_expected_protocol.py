@@ -37,6 +37,17 @@ def _az_vise(path, *, retries=0):
     return link, vise
 
 
+def _on_az(pairs, act, *, retries=0):
+    """Run ``act(vise)`` on an AZ drive that answers ``pairs``; checks the wire, returns (link, act's result)."""
+    wire = ExpectedProtocol(pairs)
+    with wire as path:
+        link, vise = _az_vise(path, retries=retries)
+        with link:
+            result = act(vise)
+    wire.verify()
+    return link, result
+
+
 def test_the_crc_helper_gives_the_specifications_example():
     assert crc16_modbus(bytes.fromhex("01 03 00 00 00 0A")) == bytes.fromhex("C5 CD")
 
@@ -46,49 +57,29 @@ def test_az_absolute_move_is_one_direct_data_write_with_the_trigger_in_it():
     data = ("00000000" "00000001" "000004E2" "000001F4" "00001388" "00001388" "000003E8" "00000001" "00000000")
     request = rtu("01 10 0058 0012 24" + data)
     reply = rtu("01 10 0058 0012")
-    wire = ExpectedProtocol([(request, reply)])
-    with wire as path:
-        link, vise = _az_vise(path)
-        with link:
-            vise.move_to(12.5)
-    wire.verify()
+    _on_az([(request, reply)], lambda vise: vise.move_to(12.5))
 
 
 def test_az_status_reads_status_then_position_and_decodes_a_negative_position():
     # R-OUT 0x4020: READY (bit 5) and IN-POS (bit 14); position -250 steps = FFFF FF06 (high word first)
-    wire = ExpectedProtocol([(rtu("01 03 007E 0002"), rtu("01 03 04 0000 4020")),
-                             (rtu("01 03 00CC 0002"), rtu("01 03 04 FFFF FF06"))])
-    with wire as path:
-        link, vise = _az_vise(path)
-        with link:
-            st = vise.status()
-    wire.verify()
+    _, st = _on_az([(rtu("01 03 007E 0002"), rtu("01 03 04 0000 4020")),
+                    (rtu("01 03 00CC 0002"), rtu("01 03 04 FFFF FF06"))], lambda vise: vise.status())
     assert st.position_mm == pytest.approx(-2.5)
     assert st.ready and st.in_position and not st.busy and not st.alarm
 
 
 def test_az_alarm_bit_reads_the_present_alarm_code():
     # ALM-A (bit 7) set: the present alarm at 0x0080 is read as well (0x30: overload on the AZ)
-    wire = ExpectedProtocol([(rtu("01 03 007E 0002"), rtu("01 03 04 0000 00A0")),
-                             (rtu("01 03 00CC 0002"), rtu("01 03 04 0000 0000")),
-                             (rtu("01 03 0080 0002"), rtu("01 03 04 0000 0030"))])
-    with wire as path:
-        link, vise = _az_vise(path)
-        with link:
-            st = vise.status()
-    wire.verify()
+    _, st = _on_az([(rtu("01 03 007E 0002"), rtu("01 03 04 0000 00A0")),
+                    (rtu("01 03 00CC 0002"), rtu("01 03 04 0000 0000")),
+                    (rtu("01 03 0080 0002"), rtu("01 03 04 0000 0030"))], lambda vise: vise.status())
     assert st.alarm and st.alarm_code == 0x30
 
 
 def test_az_zero_writes_the_preset_edge_and_reads_the_position_back():
-    wire = ExpectedProtocol([(rtu("01 10 018A 0002 04 00000001"), rtu("01 10 018A 0002")),
-                             (rtu("01 10 018A 0002 04 00000000"), rtu("01 10 018A 0002")),
-                             (rtu("01 03 00CC 0002"), rtu("01 03 04 0000 0000"))])
-    with wire as path:
-        link, vise = _az_vise(path)
-        with link:
-            vise.zero()
-    wire.verify()
+    _on_az([(rtu("01 10 018A 0002 04 00000001"), rtu("01 10 018A 0002")),
+            (rtu("01 10 018A 0002 04 00000000"), rtu("01 10 018A 0002")),
+            (rtu("01 03 00CC 0002"), rtu("01 03 04 0000 0000"))], lambda vise: vise.zero())
 
 
 def test_an_exception_reply_is_a_device_error_and_is_not_retried():
@@ -105,12 +96,9 @@ def test_an_exception_reply_is_a_device_error_and_is_not_retried():
 def test_a_reply_with_a_bad_crc_is_retried_and_counted():
     good = rtu("01 03 04 FFFF FF06")
     bad = good[:-1] + bytes([good[-1] ^ 0xFF])
-    wire = ExpectedProtocol([(rtu("01 03 00CC 0002"), bad), (rtu("01 03 00CC 0002"), good)])
-    with wire as path:
-        link, vise = _az_vise(path, retries=1)
-        with link:
-            assert vise.position_mm() == pytest.approx(-2.5)
-    wire.verify()
+    link, position_mm = _on_az([(rtu("01 03 00CC 0002"), bad), (rtu("01 03 00CC 0002"), good)],
+                               lambda vise: vise.position_mm(), retries=1)
+    assert position_mm == pytest.approx(-2.5)
     assert link.retries == 1
 
 
