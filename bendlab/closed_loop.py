@@ -37,9 +37,10 @@ def save_target(path, points_mm, *, note: str = "") -> None:
                                       "note": note}, indent=1))
 
 
-def hollow_design(design, *, grid: int = 256, n_around: int = 96):
+def hollow_design(design, *, grid: int = 256, n_around: int = 96, progress=None):
     """Hollow a straight rod (along +z, clamped end at z = 0) to the designed wall.
 
+    ``progress(stage, fraction)``, if given, is handed to ``design.hollow.hollow``.
     Returns (hollowed trimesh, hollowing report dict).
     """
     from design.hollow import capped_cylinder, hollow
@@ -48,8 +49,71 @@ def hollow_design(design, *, grid: int = 256, n_around: int = 96):
     rings = int(np.ceil(design.length_mm)) + 1
     rod = capped_cylinder(diameter_mm=design.diameter_mm, length_mm=design.length_mm, rings=rings, segments=n_around)
     wall = design.thickness_along_part(rod.vertices[:, 2])
-    result = hollow(rod, wall, grid=grid)
+    result = hollow(rod, wall, grid=grid, progress=progress)
     return result.mesh, result.report
+
+
+def write_tube_design(design, model, *, model_ref: dict, out, grid: int = 256, progress=None) -> dict:
+    """Write a designed tube's files into ``out``: design.json, tube.stl (hollowed) and thickness.png.
+
+    What ``bendlab design-tube`` and the studio's tube page both write (one function, the same files).
+
+    Parameters
+    ----------
+    design : design.tube.TubeDesign
+    model : ThicknessModel
+        The model the design came from (its ``method`` is recorded).
+    model_ref : dict
+        How design.json names the model (``{"path": ...}`` from the CLI, ``{"id", "sha256"}`` from the
+        studio); its ``method`` is added.
+    out : path
+        Output folder, created if missing.
+    grid : int
+        Hollowing grid resolution (cells along the longest side).
+    progress : callable, optional
+        ``progress(stage, fraction)`` of the hollowing (``design.hollow.hollow``'s), for a progress bar.
+
+    Returns
+    -------
+    dict
+        The design document as written to design.json.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    mesh, report = hollow_design(design, grid=grid, progress=progress)
+    mesh.export(out / "tube.stl")
+    doc = design.to_json_dict()
+    doc["model"] = dict(model_ref) | {"method": getattr(model, "method", "?")}
+    doc["mesh"] = {"path": "tube.stl", "hollowing": report}
+    (out / "design.json").write_text(json.dumps(doc, indent=1, default=float))
+    plot_tube_design(design, out / "thickness.png")
+    return doc
+
+
+def plot_tube_design(des, path) -> None:
+    """The designed wall t(s) over the asked-for one, and the target and predicted curves (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.4, 5.6), dpi=110)
+    a1.plot(des.s_mm, des.thickness_mm, "-", label="designed wall")
+    a1.plot(des.s_mm, des.wanted_thickness_mm, ":", label="asked for (NaN: unreachable)")
+    a1.set_xlabel("s from the clamp (mm)")
+    a1.set_ylabel("wall t (mm)")
+    a1.legend()
+    a2.plot(des.target_mm[:, 0], des.target_mm[:, 1], "--", label="target")
+    a2.plot(des.predicted_mm[:, 0], des.predicted_mm[:, 1], "-", label="predicted")
+    a2.invert_yaxis()
+    a2.set_aspect("equal")
+    a2.set_xlabel("x (mm)")
+    a2.set_ylabel("y (mm)")
+    a2.legend()
+    a2.set_title(f"{des.method}: predicted max deviation {des.predicted_max_deviation_pct:.2f} %")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
 
 
 def tube_from_part(mesh, *, length_mm: float, step_mm: float = 1.0) -> mechanics.Tube:

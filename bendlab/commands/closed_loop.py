@@ -28,7 +28,7 @@ def design_tube_cmd(
     json_out: bool = typer.Option(False, "--json", help="Print design.json's summary as JSON."),
 ):
     """Design the wall of a straight tube so it bends into a target curve under the rig's load."""
-    from bendlab.closed_loop import hollow_design, load_target
+    from bendlab.closed_loop import load_target, write_tube_design
     from design.models import load_model
     from design.tube import design_tube
 
@@ -40,14 +40,7 @@ def design_tube_cmd(
         des = design_tube(mdl, pts, diameter_mm=diameter, length_mm=length, method=method)
     except (ValueError, OSError) as exc:
         fail(str(exc))
-    out.mkdir(parents=True, exist_ok=True)
-    mesh, report = hollow_design(des, grid=grid)
-    mesh.export(out / "tube.stl")
-    doc = des.to_json_dict()
-    doc["model"] = {"path": str(model), "method": getattr(mdl, "method", "?")}
-    doc["mesh"] = {"path": "tube.stl", "hollowing": report}
-    (out / "design.json").write_text(json.dumps(doc, indent=1, default=float))
-    _plot_design(des, out / "thickness.png")
+    doc = write_tube_design(des, mdl, model_ref={"path": str(model)}, out=out, grid=grid)
     if json_out:
         print_json({k: doc[k] for k in ("method", "diameter_mm", "predicted_max_deviation_pct", "reachable",
                                         "shortfalls", "notes")} | {"out": str(out)})
@@ -59,31 +52,6 @@ def design_tube_cmd(
         for note in des.notes:
             typer.echo(f"  note: {note}")
         typer.echo(f"wrote {out / 'design.json'}, {out / 'tube.stl'}")
-
-
-def _plot_design(des, path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.4, 5.6), dpi=110)
-    a1.plot(des.s_mm, des.thickness_mm, "-", label="designed wall")
-    a1.plot(des.s_mm, des.wanted_thickness_mm, ":", label="asked for (NaN: unreachable)")
-    a1.set_xlabel("s from the clamp (mm)")
-    a1.set_ylabel("wall t (mm)")
-    a1.legend()
-    a2.plot(des.target_mm[:, 0], des.target_mm[:, 1], "--", label="target")
-    a2.plot(des.predicted_mm[:, 0], des.predicted_mm[:, 1], "-", label="predicted")
-    a2.invert_yaxis()
-    a2.set_aspect("equal")
-    a2.set_xlabel("x (mm)")
-    a2.set_ylabel("y (mm)")
-    a2.legend()
-    a2.set_title(f"{des.method}: predicted max deviation {des.predicted_max_deviation_pct:.2f} %")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
 
 
 def verify_cmd(
