@@ -360,7 +360,7 @@ class _Cells:
 
 
 def hollow(mesh, thickness, *, grid=256, min_wall_cells=2.0, thin_wall="refuse", check=True,
-           root_tol_cells=1e-2, sample_points=20000, seed=0) -> HollowResult:
+           root_tol_cells=1e-2, sample_points=20000, seed=0, progress=None) -> HollowResult:
     """Hollow a closed mesh with a uniform or per-vertex wall thickness.
 
     Parameters
@@ -384,6 +384,9 @@ def hollow(mesh, thickness, *, grid=256, min_wall_cells=2.0, thin_wall="refuse",
         Random points on the inner surface at which the achieved wall is measured (seeded).
     seed : int
         Seed of those samples.
+    progress : callable, optional
+        ``progress(stage, fraction)`` after each stage (fraction of the work done, 0-1, by the stages'
+        typical share of the time), for a progress bar; it may raise to abandon the work.
 
     Returns
     -------
@@ -402,14 +405,18 @@ def hollow(mesh, thickness, *, grid=256, min_wall_cells=2.0, thin_wall="refuse",
     if thin_wall not in ("refuse", "warn"):
         raise ValueError(f"thin_wall must be 'refuse' or 'warn', got {thin_wall!r}")
     timings = {}
+    tick = progress or (lambda stage, fraction: None)
+    tick("setup", 0.0)
     t0 = time.perf_counter()
     surf, g = _setup(mesh, thickness, grid=grid)
     thin_report = _thin_walls(surf, g, min_wall_cells=min_wall_cells, thin_wall=thin_wall)
     timings["setup"] = time.perf_counter() - t0
+    tick("band", 0.1)
 
     t0 = time.perf_counter()
     band = _band(surf, g)
     timings["band"] = time.perf_counter() - t0
+    tick("cells", 0.45)
 
     t0 = time.perf_counter()
     cells = _sign_change_cells(band, g)
@@ -418,14 +425,17 @@ def hollow(mesh, thickness, *, grid=256, min_wall_cells=2.0, thin_wall="refuse",
         raise HollowError(f"no room for a hollow: the walls ({surf.t.min():.3g}-{surf.t.max():.3g} mm) fill the "
                           f"whole part at grid {grid}; thin the field or raise --grid")
 
+    tick("marching_cubes", 0.5)
     t0 = time.perf_counter()
     _, faces, e2v = igl.marching_cubes(cells.values, np.ascontiguousarray(cells.points_mm),
                                        np.ascontiguousarray(cells.corners), 0.0)
     timings["marching_cubes"] = time.perf_counter() - t0
+    tick("roots", 0.55)
 
     t0 = time.perf_counter()
     verts = _edge_roots(surf, g, cells, e2v, tol_cells=root_tol_cells)
     timings["roots"] = time.perf_counter() - t0
+    tick("assemble", 0.6)
 
     t0 = time.perf_counter()
     result, inner, volumes = _assemble(surf, verts, faces)
@@ -433,11 +443,13 @@ def hollow(mesh, thickness, *, grid=256, min_wall_cells=2.0, thin_wall="refuse",
 
     report = _report(surf, g, cells, inner, volumes, thin_report)
     if check:
+        tick("checks", 0.62)
         t0 = time.perf_counter()
         report.update(_check(result, inner, surf, g.cell_mm, sample_points, seed))
         timings["checks"] = time.perf_counter() - t0
     timings["total_hollow"] = sum(v for k, v in timings.items() if k != "checks")
     report["timings_s"] = timings
+    tick("done", 1.0)
     return HollowResult(mesh=result, inner=inner, report=report)
 
 

@@ -360,20 +360,31 @@ def import_cmd(csv_path: Path = typer.Argument(..., help="Measurements CSV (see 
     typer.echo(f"wrote {out}: {n} samples")
 
 
-def serve_cmd(data: Path = typer.Option(..., "--data", help="Folder of campaign files."),
+def serve_cmd(data: Optional[Path] = typer.Option(None, "--data", help="Folder of campaign files (the data API)."),
+              workspace: Optional[Path] = typer.Option(None, "--workspace",
+                                                       help="Design studio folder: meshes, uploads, results (/studio)."),
+              models: Optional[Path] = typer.Option(None, "--models", help="Folder of thickness model files for the studio."),
               host: str = typer.Option("127.0.0.1", "--host", help="Address to bind; not loopback needs a token."),
               port: int = typer.Option(8000, "--port"),
               token: Optional[str] = typer.Option(None, "--token", envvar="BENDLAB_TOKEN",
                                                   help="Required on every request (Authorization: Bearer ...).")):
-    """Serve the campaigns in a folder read-only over HTTP (OpenAPI at /docs)."""
+    """Serve campaigns read-only over HTTP (OpenAPI at /docs) and/or the design studio (/studio)."""
     import uvicorn
 
     from bendlab.service import ServiceSettings, build_app
 
+    if models is not None and workspace is None:
+        fail("--models is for the design studio: give --workspace too")
     try:
-        app = build_app(ServiceSettings(data_dir=str(data), host=host, port=port, token=token))
+        app = build_app(ServiceSettings(data_dir=None if data is None else str(data),
+                                        workspace_dir=None if workspace is None else str(workspace),
+                                        models_dir=None if models is None else str(models),
+                                        host=host, port=port, token=token))
     except ValueError as exc:
         fail(str(exc))
+    if workspace is not None:
+        shown = host if ":" not in host else f"[{host}]"
+        typer.echo(f"design studio: http://{shown}:{port}/studio" + ("?token=..." if token else ""), err=True)
     uvicorn.run(app, host=host, port=port, log_level="info")
 
 

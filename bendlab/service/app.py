@@ -56,13 +56,19 @@ _TEST_HELP = "use a sample id (S07) or a test id (S07.1)"
 
 
 class ServiceSettings(Strict):
-    """Settings of the data service.  ``data_dir``: folder of campaign files; ``token``: required on every
-    request when set, and required to be set when ``host`` is not a loopback address."""
+    """Settings of the service.  ``data_dir``: folder of campaign files (the data API); ``workspace_dir``:
+    the design studio's folder (its pages and API, docs/studio.md), with ``models_dir`` the thickness models
+    it offers; at least one of the two folders.  ``token``: required on every request and socket when set,
+    and required to be set when ``host`` is not a loopback address."""
 
-    data_dir: str
+    data_dir: str | None = None
+    workspace_dir: str | None = None
+    models_dir: str | None = None
     host: str = "127.0.0.1"
     port: int = 8000
     token: str | None = None
+    max_upload_bytes: int | None = None
+    max_triangles: int | None = None
 
 
 def _checked_token(settings: ServiceSettings) -> str | None:
@@ -118,22 +124,37 @@ _CSV = {"content": {"text/csv": {"schema": {"type": "string"}}}}
 
 
 def build_app(settings: ServiceSettings) -> FastAPI:
-    """The FastAPI app serving ``settings.data_dir`` read-only.
+    """The FastAPI app serving ``settings.data_dir`` read-only and/or the studio of ``workspace_dir``.
 
     Raises
     ------
     ValueError
-        The data folder does not exist, or the token is missing, blank or too short for a public bind.
+        No folder given, a folder does not exist, or the token is missing, blank or too short for a public
+        bind.
     """
     token = _checked_token(settings)
-    root = Path(settings.data_dir).resolve()
-    if not root.is_dir():
+    if settings.data_dir is None and settings.workspace_dir is None:
+        raise ValueError("nothing to serve: give --data (a folder of campaign files) and/or --workspace "
+                         "(the design studio's folder)")
+    root = None if settings.data_dir is None else Path(settings.data_dir).resolve()
+    if root is not None and not root.is_dir():
         raise ValueError(f"data folder {settings.data_dir} does not exist")
-    app = FastAPI(title="bendlab data service", version=_version(),
-                  description="Read-only access to bend-test campaigns: metadata, samples, traces, photos.")
+    studio = _studio(settings) if settings.workspace_dir is not None else None
+    app = FastAPI(title="bendlab service", version=_version(),
+                  description="Read-only access to bend-test campaigns (metadata, samples, traces, photos) "
+                              "and the design studio (/studio).")
+    _same_origin_writes(app)
     if token:
         _require_token(app, token)
+    app.state.socket_gate = _socket_gate(token)
     app.add_exception_handler(RequestValidationError, _refused)
+    if studio is not None:
+        from bendlab.service.studio.routes import register_studio
+
+        register_studio(app, studio)
+    if root is None:
+        _answer_400_in_schema(app, token=bool(token))
+        return app
     store = _Campaigns(root)
 
     def errors(*codes: int) -> dict:
@@ -148,18 +169,84 @@ def build_app(settings: ServiceSettings) -> FastAPI:
     return app
 
 
+def _studio(settings: ServiceSettings):
+    from bendlab.service.studio.routes import Studio
+    from bendlab.service.studio.workspace import ModelShelf, Workspace
+
+    limits = {k: v for k, v in (("max_upload_bytes", settings.max_upload_bytes),
+                                ("max_triangles", settings.max_triangles)) if v is not None}
+    return Studio(Workspace(settings.workspace_dir, **limits), ModelShelf(settings.models_dir))
+
+
+#: The cookie a page gets from ``?token=``: HttpOnly (scripts cannot read it), SameSite=Strict (other sites'
+#: pages cannot make the browser send it), so a browser can open the studio's pages, modules and socket,
+#: which cannot carry an Authorization header.
+TOKEN_COOKIE = "bendlab_token"
+
+
+def _given_token(headers, cookies, query) -> bytes:
+    auth = headers.get("authorization", "")
+    if auth.lower().startswith("bearer "):
+        return auth[7:].strip().encode()
+    return (cookies.get(TOKEN_COOKIE) or query.get("token") or "").strip().encode()
+
+
 def _require_token(app: FastAPI, token: str) -> None:
-    """Every request must carry ``Authorization: Bearer <token>`` (compared in constant time), else 401."""
+    """Every request must carry the token (compared in constant time), else 401: ``Authorization: Bearer
+    <token>``, or the cookie a ``GET ...?token=<token>`` sets before redirecting to the URL without it."""
     expected = token.encode()
 
     @app.middleware("http")
     async def _check_token(request: Request, call_next):
-        auth = request.headers.get("authorization", "")
-        given = auth[7:].strip().encode() if auth.lower().startswith("bearer ") else b""
-        if not secrets.compare_digest(given, expected):
-            return JSONResponse({"detail": "missing or wrong token: send 'Authorization: Bearer <token>'"},
+        if not secrets.compare_digest(_given_token(request.headers, request.cookies, request.query_params), expected):
+            return JSONResponse({"detail": "missing or wrong token: send 'Authorization: Bearer <token>', or "
+                                           "open the page as /studio?token=<token>"},
                                 status_code=401, headers={"WWW-Authenticate": "Bearer"})
+        if "token" in request.query_params and request.method == "GET":
+            from fastapi.responses import RedirectResponse
+
+            url = request.url.remove_query_params("token")
+            resp = RedirectResponse(str(url.path) + (f"?{url.query}" if url.query else ""), status_code=303)
+            resp.set_cookie(TOKEN_COOKIE, token, httponly=True, samesite="strict", path="/")
+            return resp
         return await call_next(request)
+
+
+def _origin_ok(headers) -> bool:
+    """No ``Origin`` (not a browser page), or the page's origin is this server's own host."""
+    origin = headers.get("origin")
+    if origin is None:
+        return True
+    from urllib.parse import urlsplit
+
+    return urlsplit(origin).netloc == headers.get("host", "")
+
+
+def _same_origin_writes(app: FastAPI) -> None:
+    """Refuse (403) a write that a page of another site makes the browser send: without a token on
+    loopback, any site the designer visits could otherwise upload to the workspace or start jobs."""
+
+    @app.middleware("http")
+    async def _check_origin(request: Request, call_next):
+        if request.method not in ("GET", "HEAD", "OPTIONS") and not _origin_ok(request.headers):
+            return JSONResponse({"detail": f"refused a {request.method} from a page of another site "
+                                           f"({request.headers.get('origin')})"}, status_code=403)
+        return await call_next(request)
+
+
+def _socket_gate(token: str | None):
+    """The check a WebSocket handshake passes before it is accepted: same origin, and the token (cookie,
+    ``?token=`` or bearer header) when one is required.  HTTP middleware does not see sockets."""
+    expected = None if token is None else token.encode()
+
+    def gate(socket) -> bool:
+        if not _origin_ok(socket.headers):
+            return False
+        if expected is None:
+            return True
+        return secrets.compare_digest(_given_token(socket.headers, socket.cookies, socket.query_params), expected)
+
+    return gate
 
 
 async def _refused(request: Request, exc: RequestValidationError):
