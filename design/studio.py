@@ -330,11 +330,12 @@ class DesignSession:
     section_branch, section_point : (S,) int
         Branch of each section and the index of its sample within that branch.
     vertex_branch : (V,) int
-        The branch whose section fixes each vertex; -1 for vertices the field diffuses into.  A vertex that
-        sections of several branches reach (at junctions, where two branches' end sections cut the same
-        faces: about half the fixed vertices of the 5k Armadillo) takes the smallest of their walls, so which
-        branch gives its value depends on the update (:meth:`winning_branch`); this static map gives it to
-        the branch of the section whose skeleton sample is nearest.
+        The branch whose sections alone fix each vertex's value, whatever the update: a vertex with
+        ``vertex_branch == b`` changes only when branch b's walls do.  -1 for vertices the field diffuses into,
+        and for vertices that sections of several branches reach (at junctions, where the end sections of the
+        branches meeting there cut the same faces: about half the fixed vertices of the 5k Armadillo); such a
+        vertex takes the smallest of their walls, so which branch gives its value depends on the update
+        (:meth:`winning_branch`).
     """
 
     def __init__(self, mesh, skeleton: Skeleton, *, min_diameter_mm=2.0, name=None):
@@ -370,12 +371,16 @@ class DesignSession:
         # each section's own sample (global index), where a load's moment is taken, and each sample's branch
         self._g = self._offsets[self.section_branch] + self.section_point
         self._branch_of = bi
-        # (section, vertex) pairs of the min rule, and the static owner of each fixed vertex
+        # (section, vertex) pairs of the min rule; a vertex is a branch's own when no other branch reaches it
         self._pair_section = np.concatenate([np.full(len(v), k) for k, v in enumerate(self.sections.vertex_ids)])
         self._pair_vertex = np.concatenate(self.sections.vertex_ids)
-        V = np.asarray(mesh.vertices, float)
-        dist = np.linalg.norm(V[self._pair_vertex] - pts[sample[self._pair_section]], axis=1)
-        self.vertex_branch = self._owner(dist)
+        n_v = len(mesh.vertices)
+        pair_branch = self.section_branch[self._pair_section]
+        lowest = np.full(n_v, np.iinfo(np.int64).max)
+        highest = np.full(n_v, -1)
+        np.minimum.at(lowest, self._pair_vertex, pair_branch)
+        np.maximum.at(highest, self._pair_vertex, pair_branch)
+        self.vertex_branch = np.where(lowest == highest, highest, -1).astype(np.int64)
         self._reach_cache: dict = {}
 
     # --- what depends on the rest skeleton only --------------------------------------------------------------

@@ -108,20 +108,16 @@ def test_session_holds_the_sections_loops_and_owners(armadillo):
     assert vb.shape == (len(mesh.vertices),)
     fixed = np.zeros(len(vb), bool)
     fixed[session.field.fixed] = True
-    assert np.all(vb[~fixed] == -1) and np.all(vb[fixed] >= 0)
     reach = {}
     for k, v in enumerate(ref.vertex_ids):
         for x in v.tolist():
             reach.setdefault(x, set()).add(int(session.section_branch[k]))
-    assert all(vb[x] in b for x, b in reach.items())
-    # junction vertices, reached by sections of several branches, go to the branch of the nearest sample
-    shared = [x for x, b in reach.items() if len(b) > 1]
-    assert len(shared) > 50
-    V = np.asarray(mesh.vertices)
-    for x in shared:
-        near = min((np.linalg.norm(V[x] - pts[ref.sample[k]]), k) for k, v in enumerate(ref.vertex_ids) if x in v)
-        assert vb[x] == session.section_branch[near[1]]
-    # winning_branch follows the min rule of the field: the winner's sections hold the fixed vertex's value
+    # a vertex is a branch's own when only that branch's sections reach it; junction vertices are nobody's
+    assert all(vb[x] == (next(iter(b)) if len(b) == 1 else -1) for x, b in reach.items())
+    assert sum(len(b) > 1 for b in reach.values()) > 50 and sum(len(b) == 1 for b in reach.values()) > 50
+    assert np.all(vb[~fixed] == -1)
+    # winning_branch follows the min rule of the field: the winner's sections hold the fixed vertex's value,
+    # which for a branch's own vertices is that branch
     rng = np.random.default_rng(4)
     walls = rng.uniform(1.0, 5.0, session.n_sections)
     win = session.winning_branch(walls)
@@ -129,7 +125,8 @@ def test_session_holds_the_sections_loops_and_owners(armadillo):
     for j, x in enumerate(session.field.fixed.tolist()):
         best = min(walls[k] for k, v in enumerate(ref.vertex_ids) if session.section_branch[k] == win[x] and x in v)
         assert best == fixed_t[j]
-    assert np.all(win[~fixed] == -1)
+    assert np.all(win[~fixed] == -1) and np.all(win[fixed] >= 0)
+    assert np.all(win[vb >= 0] == vb[vb >= 0])
     described = json.loads(json.dumps(session.describe(), allow_nan=False))
     assert len(described["vertex_branch"]) == len(vb) and len(described["sections"]) == session.n_sections
     assert described["branches"][0]["points_mm"] == skel.branches[0].points_mm.tolist()
@@ -167,7 +164,7 @@ def test_bending_one_limb_thins_it_and_leaves_a_pinned_limb_bit_identical(armadi
     ts = section_thickness(trained, session.sections, skel, targets)[2]
     np.testing.assert_allclose(up.thickness_mm, session.field.solve(ts), rtol=1e-12)
     mine = session.vertex_branch == pinned
-    assert mine.sum() >= 20
+    assert mine.sum() >= 10
     assert np.array_equal(up.thickness_mm[mine], rest.thickness_mm[mine])
     # thinner walls on some sections can only thin the field (the harmonic map is monotone in its data)
     assert np.all(up.thickness_mm <= rest.thickness_mm + 1e-12)
