@@ -96,7 +96,7 @@ def test_pages_and_vendored_three_are_served(env):
     assert page.status_code == 200 and "text/html" in page.headers["content-type"]
     assert "importmap" in page.text and "/studio/static/vendor/three/" in page.text
     assert client.get("/studio/tube").status_code == 200
-    mod = client.get("/studio/static/vendor/three/three.module.js")
+    mod = client.get("/studio/static/vendor/three/build/three.module.js")
     assert mod.status_code == 200 and mod.headers["content-type"].startswith("text/javascript")
     lic = client.get("/studio/static/vendor/three/LICENSE")
     assert lic.status_code == 200 and "MIT" in lic.text
@@ -129,7 +129,8 @@ def test_field_changes_in_the_dragged_branch_only(env, opened):
     h0, t0, f0 = _decode(rest.content)
     assert h0["seq"] == 1 and len(t0) == sess["mesh"]["vertices"] and len(f0) == len(t0)
     lo, hi = h0["legend_mm"]
-    assert lo < hi and t0.min() >= lo - 1e-3 and t0.max() <= hi + 1e-3
+    # thin limbs (D under 2 t_min + bore) get walls under t_min: the legend stays the printable range
+    assert lo < hi and t0.min() > 0 and t0.max() <= hi + 1e-3
     tips = _terminal_branches(sess)
     dragged, pinned = tips[0], tips[-1]
     bent = _tip_bent(sess, dragged)
@@ -207,7 +208,13 @@ def test_hollow_job_gives_a_watertight_two_shell_mesh(env, opened):
     assert stl.status_code == 200 and "attachment" in stl.headers["content-disposition"]
     mesh = trimesh.load(io.BytesIO(stl.content), file_type="stl", force="mesh")
     mesh.merge_vertices()
-    assert mesh.is_watertight and mesh.body_count == 2
+    # two shells: the outer surface and an inner one facing the void (which limbs filled solid may split
+    # into several closed pieces: one per void)
+    assert mesh.is_watertight and mesh.body_count >= 2
+    rep = st["result"]["report"]
+    # the inner shells face the void: the file's signed volume is the material's, well under the outer's
+    assert mesh.volume == pytest.approx(rep["volume_material_mm3"], rel=1e-3)
+    assert mesh.volume < 0.9 * rep["volume_outer_mm3"]
     three = client.get(f"/studio/api/jobs/{job}/files/{files['3mf']}")
     assert len(trimesh.load(io.BytesIO(three.content), file_type="3mf", force="mesh").faces) == len(mesh.faces)
     binary = client.get(f"/studio/api/jobs/{job}/files/hollowed.bin").content
@@ -216,7 +223,7 @@ def test_hollow_job_gives_a_watertight_two_shell_mesh(env, opened):
     assert len(shell) == nf and shell[0] == 0 and shell[-1] == 1 and np.sum(shell == 0) == 5000
     design = client.get(f"/studio/api/jobs/{job}/files/design.json").json()
     assert design["hollow"]["grid"] == 96 and design["mesh"]["sha256"].startswith(sid)
-    assert st["result"]["report"]["watertight"] and st["result"]["report"]["shells"] == 2
+    assert rep["watertight"] and rep["shells"] == 1 + rep["inner_components"] and rep["self_intersections"] == 0
     assert client.get(f"/studio/api/jobs/{job}/files/../../x").status_code == 404
     assert client.get(f"/studio/api/jobs/{job}/files/secret.txt").status_code == 404
 

@@ -50,6 +50,7 @@ class _Open:
     scale_to_mm: float | None
     scale: float
     session: object  # design.studio.DesignSession
+    describe_cache: dict | None = None
 
 
 class Studio:
@@ -62,6 +63,7 @@ class Studio:
         self._sessions: OrderedDict[str, _Open] = OrderedDict()
         self._lock = threading.Lock()
         self._building: dict[str, threading.Lock] = {}
+        self._update_lock = threading.Lock()
 
     # --- sessions --------------------------------------------------------------------------------------
     def load(self, mesh_id: str, scale_to_mm):
@@ -164,7 +166,10 @@ class Studio:
     def field(self, opened: _Open, msg: dict):
         model, targets, loads, method = self.parse_update(opened, msg)
         try:
-            return opened.session.update(model.model, targets, method=method, loads=loads)
+            # one update at a time: the model's warnings are collected with warnings.catch_warnings,
+            # which is process-wide state (and one update is a few ms)
+            with self._update_lock:
+                return opened.session.update(model.model, targets, method=method, loads=loads)
         except ValueError as exc:
             raise HTTPException(400, f"the field cannot be computed: {exc}") from None
 
@@ -347,23 +352,12 @@ def _session_routes(app: FastAPI, studio: Studio) -> None:
     @app.get("/studio/api/sessions/{sid}", tags=["studio"], summary="Mesh, skeleton and sections of a session")
     def session(sid: str):
         o = studio.session(sid)
-        s = o.session
-        m = s.mesh
-        branches = []
-        for k, b in enumerate(s.skeleton.branches):
-            p = np.asarray(b.points_mm, float)
-            branches.append({"index": k, "points_mm": p.round(5).tolist(), "terminal": bool(b.terminal),
-                             "length_mm": float(b.length_mm),
-                             "segment_mm": np.linalg.norm(np.diff(p, axis=0), axis=1).round(5).tolist()})
-        sections = [{"section": i, "branch": int(s.section_branch[i]), "point": int(s.section_point[i]),
-                     "diameter_mm": float(s.sections.diameter_mm[i]),
-                     "loop_mm": np.asarray(s.loops[i], float).round(4).tolist()}
-                    for i in range(len(s.sections.diameter_mm))]
-        return {"mesh": {"id": o.mesh_id, "name": o.name, "sha256": s.sha256, "vertices": int(len(m.vertices)),
-                         "faces": int(len(m.faces)), "bounds_mm": np.asarray(m.bounds).tolist(),
-                         "scale": o.scale, "scale_to_mm": o.scale_to_mm},
-                "branches": branches, "sections": sections,
-                "vertex_branch": np.asarray(s.vertex_branch).astype(int).tolist()}
+        out = o.describe_cache
+        if out is None:  # the session never changes: describe it once
+            out = o.session.describe()
+            out["mesh"] |= {"id": o.mesh_id, "name": o.name, "scale": o.scale, "scale_to_mm": o.scale_to_mm}
+            o.describe_cache = out
+        return out
 
     @app.get("/studio/api/sessions/{sid}/geometry.bin", tags=["studio"], summary="The session's mesh, binary")
     def geometry(sid: str):
