@@ -640,6 +640,12 @@ class DesignSession:
                              f"{int(np.sum(~np.isfinite(t) | (t <= 0)))} sections; check its range")
         for last, rows in held.items():  # load-aware: the wall beyond the last determined section is held,
             t[rows] = np.clip(t[last], reach.lo_mm[rows], reach.hi_mm[rows])  # inside each one's own range
+        # a section too thin for any printable wall around the bore (hi < t_min) is printed solid, t = D/2:
+        # the model's answer there (the thickest wall that keeps the bore, thinner than t_min) suits a tube,
+        # which must keep its bore, not a limb of a free-form part, which the printer cannot wall that thin
+        # but can fill (the paper leaves the tips of limbs solid)
+        solid = reach.hi_mm < env.t_min_mm * (1 - 1e-9)
+        t[solid] = d[solid] / 2
         d0, d1 = env.diameter_range_mm
         q0, q1 = env.metric_range_per_mm
         out_d = np.maximum(d / d1, d0 / d)
@@ -656,7 +662,7 @@ class DesignSession:
             on = (flags & bit) != 0
             if np.any(on):  # an all-zero indicator interpolates to zero: no solve needed
                 vflags[self.field.solve(on.astype(float)) > _VERTEX_FLAG_LEVEL] |= bit
-        regions = self._regions(flags, ratio, aware, reach, force, m_query, model)
+        regions = self._regions(flags, ratio, aware, reach, force, m_query, model) + self._solid_regions(solid, env)
         msgs = list(dict.fromkeys(notes + [str(w.message) for w in caught]))
         return FieldUpdate(
             method=method, thickness_mm=thickness, vertex_flags=vflags, section_branch=self.section_branch.copy(),
@@ -723,6 +729,21 @@ class DesignSession:
         tan = q[nxt] - q[prv]  # central differences, one-sided at the ends
         tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), NORM_FLOOR)
         return np.linalg.norm(moment - np.einsum("ij,ij->i", moment, tan)[:, None] * tan, axis=1)
+
+    def _solid_regions(self, solid, env):
+        """Runs of sections printed solid (no printable wall around the bore), one notice each."""
+        out, d = [], self.sections.diameter_mm
+        idx = np.flatnonzero(solid)
+        for run in np.split(idx, np.flatnonzero((np.diff(idx) != 1) | (np.diff(self.section_branch[idx]) != 0)) + 1):
+            if not len(run):
+                continue
+            br, s, e = int(self.section_branch[run[0]]), int(run[0]), int(run[-1])
+            where = f"branch {br}, section {s}" if s == e else f"branch {br}, sections {s}-{e}"
+            out.append({"kind": "solid", "branch": br, "sections": run.tolist(), "worst": float(d[run].min()),
+                        "message": f"{where}: D {d[run].min():.1f}-{d[run].max():.1f} mm leaves no printable wall "
+                                   f"({env.t_min_mm:g} mm or more) around the {env.min_bore_mm:g} mm bore: "
+                                   "printed solid"})
+        return out
 
     def _regions(self, flags, ratio, aware, reach, force, m_query, model):
         """Contiguous runs of flagged sections along each branch, with a sentence each (units, by how much)."""

@@ -96,6 +96,7 @@ def test_pages_and_vendored_three_are_served(env):
     assert page.status_code == 200 and "text/html" in page.headers["content-type"]
     assert "importmap" in page.text and "/studio/static/vendor/three/" in page.text
     assert client.get("/studio/tube").status_code == 200
+    assert client.head("/studio").status_code == 200
     mod = client.get("/studio/static/vendor/three/build/three.module.js")
     assert mod.status_code == 200 and mod.headers["content-type"].startswith("text/javascript")
     lic = client.get("/studio/static/vendor/three/LICENSE")
@@ -204,7 +205,8 @@ def test_hollow_job_gives_a_watertight_two_shell_mesh(env, opened):
     assert st["state"] == "done", st
     assert {"setup", "band", "checks"} <= {stage for stage, _ in st["seen"]} or st["seen"][-1][1] == 1.0
     files = st["result"]["files"]
-    stl = client.get(f"/studio/api/jobs/{job}/files/{files['stl']}")
+    assert files["stl"] == f"/studio/api/jobs/{job}/files/hollowed.stl"
+    stl = client.get(files["stl"])
     assert stl.status_code == 200 and "attachment" in stl.headers["content-disposition"]
     mesh = trimesh.load(io.BytesIO(stl.content), file_type="stl", force="mesh")
     mesh.merge_vertices()
@@ -215,7 +217,7 @@ def test_hollow_job_gives_a_watertight_two_shell_mesh(env, opened):
     # the inner shells face the void: the file's signed volume is the material's, well under the outer's
     assert mesh.volume == pytest.approx(rep["volume_material_mm3"], rel=1e-3)
     assert mesh.volume < 0.9 * rep["volume_outer_mm3"]
-    three = client.get(f"/studio/api/jobs/{job}/files/{files['3mf']}")
+    three = client.get(files["3mf"])
     assert len(trimesh.load(io.BytesIO(three.content), file_type="3mf", force="mesh").faces) == len(mesh.faces)
     binary = client.get(f"/studio/api/jobs/{job}/files/hollowed.bin").content
     nv, nf = struct.unpack_from("<II", binary)
@@ -271,7 +273,10 @@ def test_an_open_mesh_is_refused_then_repaired(env):
     assert r.status_code == 422
     body = r.json()
     assert "not_watertight" in body["problems"] and body["repairable"] and body["id"] == "holed.stl"
-    assert "watertight" in body["detail"] or "open" in body["detail"]
+    assert "watertight" in body["detail"] and "use Repair" in body["detail"]
+    assert str(ws) not in body["detail"] and "--repair" not in body["detail"]  # no server paths, no CLI flags
+    opened = client.post("/studio/api/meshes/holed.stl/open", json={})
+    assert opened.status_code == 422 and opened.json()["problems"] == body["problems"]  # the same flat answer
     fix = client.post("/studio/api/meshes/holed.stl/repair")
     assert fix.status_code == 201, fix.text
     rep = fix.json()

@@ -132,12 +132,22 @@ def test_session_holds_the_sections_loops_and_owners(armadillo):
     assert described["branches"][0]["points_mm"] == skel.branches[0].points_mm.tolist()
 
 
+def _solid_where_no_wall(model, D, ts):
+    """design.field's walls with the studio's rule: no printable wall around the bore -> solid, t = D/2."""
+    _, hi = model.thickness_bounds_mm(D)
+    return np.where(hi < model.envelope.t_min_mm, D / 2, ts)
+
+
 def test_rest_target_is_the_field_of_section_thickness(armadillo, trained):
     mesh, skel, session = armadillo
     rest = [b.points_mm for b in skel.branches]
     up = session.update(trained, session.targets_from({}))
-    _, M, ts, notes = section_thickness(trained, session.sections, skel, rest)
+    D, M, ts, notes = section_thickness(trained, session.sections, skel, rest)
     assert np.all(up.metric_per_mm == 0) and np.all(M == 0)
+    ts = _solid_where_no_wall(trained, D, ts)
+    assert np.sum(ts == D / 2) >= 1  # the Armadillo's claws have no printable wall: solid
+    solid = [r for r in up.regions if r["kind"] == "solid"]
+    assert solid and "printed solid" in solid[0]["message"]
     np.testing.assert_array_equal(up.section_thickness_mm, ts)
     np.testing.assert_array_equal(up.thickness_mm, ThicknessField(mesh, session.sections).solve(ts))
     assert up.warnings == notes and up.warnings  # collected (the floor of M lies below the campaign)
@@ -161,8 +171,8 @@ def test_bending_one_limb_thins_it_and_leaves_a_pinned_limb_bit_identical(armadi
     assert np.all(up.section_thickness_mm[on] <= rest.section_thickness_mm[on])
     assert np.any(up.section_thickness_mm[on] < rest.section_thickness_mm[on] - 0.1)
     np.testing.assert_array_equal(up.section_thickness_mm[~on], rest.section_thickness_mm[~on])
-    ts = section_thickness(trained, session.sections, skel, targets)[2]
-    np.testing.assert_allclose(up.thickness_mm, session.field.solve(ts), rtol=1e-12)
+    D, _, ts, _ = section_thickness(trained, session.sections, skel, targets)
+    np.testing.assert_allclose(up.thickness_mm, session.field.solve(_solid_where_no_wall(trained, D, ts)), rtol=1e-12)
     mine = session.vertex_branch == pinned
     assert mine.sum() >= 10
     assert np.array_equal(up.thickness_mm[mine], rest.thickness_mm[mine])
@@ -181,7 +191,8 @@ def test_over_bent_limb_is_flagged_too_soft_with_the_ratio(armadillo):
     soft = (up.section_flags & SOFT) != 0
     assert np.all(soft == (on & (up.metric_per_mm > 0)))  # every bent section of the limb, nothing else
     lo, _ = model.thickness_bounds_mm(up.diameter_mm[soft])
-    np.testing.assert_allclose(up.section_thickness_mm[soft], lo)
+    np.testing.assert_allclose(up.section_thickness_mm[soft],
+                               _solid_where_no_wall(model, up.diameter_mm[soft], lo))
     ratio = up.metric_per_mm[soft] / _quiet(model.metric_per_mm, up.diameter_mm[soft], lo)
     np.testing.assert_allclose(up.section_by[soft], ratio, rtol=1e-12)
     assert np.all(ratio > 1.5)

@@ -27,8 +27,9 @@ from bendlab.service.studio.workspace import ModelShelf, Workspace, checked_id
 log = logging.getLogger(__name__)
 
 STATIC = Path(__file__).resolve().parent / "static"
-GRIDS = (48, 64, 96, 128, 192, 256)
-DEFAULT_GRID = 96
+GRIDS = (64, 96, 128, 192, 256, 384)
+#: As `bendlab hollow`: a 120 mm part's 1 mm walls need two cells of 0.5 mm, grid 241 or finer
+DEFAULT_GRID = 256
 #: Sessions kept in memory (each holds its mesh and a factorized Laplacian: ~50 MB for 43k triangles).
 MAX_SESSIONS = 4
 _TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
@@ -77,8 +78,7 @@ class Studio:
         try:
             mesh, rep = work.load_scaled(entry.path, scale_to, max_triangles=self.ws.max_triangles)
         except MeshError as exc:
-            raise HTTPException(422, {"detail": str(exc), "problems": exc.problems,
-                                      "repairable": _repairable(exc.problems), "id": entry.id}) from None
+            raise MeshRefused(entry, exc) from None
         return mesh, rep, entry, scale_to
 
     def open(self, mesh_id: str, scale_to_mm) -> dict:
@@ -187,6 +187,21 @@ class Studio:
         return doc
 
 
+class MeshRefused(Exception):
+    """A mesh `bendlab hollow` would refuse: answered 422 ``{detail, problems, repairable, id}``."""
+
+    def __init__(self, entry, exc, *, prefix=""):
+        # the loader names the file by its server path and speaks of CLI flags: say it in the page's terms
+        why = str(exc).replace(str(entry.path), entry.name).replace("pass --repair to repair it", "use Repair")
+        self.body = {"detail": prefix + why, "problems": exc.problems,
+                     "repairable": not prefix and _repairable(exc.problems), "id": entry.id}
+        super().__init__(self.body["detail"])
+
+
+async def _mesh_refused(request, exc: MeshRefused):
+    return JSONResponse(exc.body, status_code=422)
+
+
 def _repairable(problems) -> bool:
     return bool(problems) and not ({"too_large", "unreadable", "empty"} & set(problems or {}))
 
@@ -206,6 +221,7 @@ def _moved(original, repaired) -> dict:
 
 def register_studio(app: FastAPI, studio: Studio) -> None:
     """Add the studio's pages and API to ``app``."""
+    app.add_exception_handler(MeshRefused, _mesh_refused)
     _page_routes(app)
     _mesh_routes(app, studio)
     _job_routes(app, studio)
@@ -225,15 +241,15 @@ def _static_file(rel: str) -> FileResponse:
 
 
 def _page_routes(app: FastAPI) -> None:
-    @app.get("/studio", include_in_schema=False)
+    @app.api_route("/studio", methods=["GET", "HEAD"], include_in_schema=False)
     def studio_page():
         return _static_file("studio.html")
 
-    @app.get("/studio/tube", include_in_schema=False)
+    @app.api_route("/studio/tube", methods=["GET", "HEAD"], include_in_schema=False)
     def tube_page():
         return _static_file("tube.html")
 
-    @app.get("/studio/static/{rel:path}", include_in_schema=False)
+    @app.api_route("/studio/static/{rel:path}", methods=["GET", "HEAD"], include_in_schema=False)
     def static(rel: str):
         return _static_file(rel)
 
@@ -281,10 +297,12 @@ def _mesh_routes(app: FastAPI, studio: Studio) -> None:
             raise
         try:
             mesh, rep, entry, _ = await run_in_threadpool(studio.load, path.name, None)
-        except HTTPException as exc:
-            if exc.status_code == 422 and isinstance(exc.detail, dict) and exc.detail.get("repairable"):
-                # kept, so the repair can work on it; the listing shows it like any workspace mesh
-                return JSONResponse(exc.detail, status_code=422)
+        except MeshRefused as exc:
+            if not exc.body["repairable"]:
+                path.unlink(missing_ok=True)
+            # a repairable one is kept, so the repair can work on it; the listing shows it like any mesh
+            return JSONResponse(exc.body, status_code=422)
+        except BaseException:
             path.unlink(missing_ok=True)
             raise
         log.info("upload %s: %d bytes, %d faces", path.name, size, len(mesh.faces))
@@ -303,8 +321,7 @@ def _mesh_routes(app: FastAPI, studio: Studio) -> None:
         try:
             fixed, rep = load_mesh(entry.path, repair=True, max_triangles=ws.max_triangles)
         except MeshError as exc:
-            raise HTTPException(422, {"detail": f"the repair failed: {exc}", "problems": exc.problems,
-                                      "repairable": False, "id": entry.id}) from None
+            raise MeshRefused(entry, exc, prefix="the repair failed: ") from None
         original = trimesh.load(entry.path, force="mesh", process=False)
         out = ws.new_upload_path(f"{Path(entry.name).stem}-repaired.ply")
         fixed.export(out)

@@ -111,6 +111,8 @@ def hollow_job(params: dict, outdir: Path, progress) -> dict:
     rep["shells"] = shells
     rep["timings_s"] = res.report["timings_s"]
     (outdir / "report.json").write_text(json.dumps(rep, indent=1, default=float))
-    files = {"stl": "hollowed.stl", "3mf": "hollowed.3mf", "design": "design.json", "mesh_bin": "hollowed.bin",
-             "report": "report.json"}
+    # the folder is named by the job id: the result names its download URLs (docs/studio.md)
+    files = {k: f"/studio/api/jobs/{outdir.name}/files/{v}" for k, v in
+             {"stl": "hollowed.stl", "3mf": "hollowed.3mf", "design": "design.json", "mesh_bin": "hollowed.bin",
+              "report": "report.json"}.items()}
     return {"report": json.loads(json.dumps(rep, default=float)), "files": files}
