@@ -385,7 +385,7 @@ def serve_cmd(data: Optional[Path] = typer.Option(None, "--data", help="Folder o
     if workspace is not None:
         shown = host if ":" not in host else f"[{host}]"
         typer.echo(f"design studio: http://{shown}:{port}/studio" + ("?token=..." if token else ""), err=True)
-    uvicorn.run(app, host=host, port=port, log_level="info")
+    uvicorn.run(app, host=host, port=port, log_level="info", ws="websockets-sansio")
 
 
 def register(app: typer.Typer) -> None:
