@@ -51,7 +51,7 @@ class _Open:
     scale_to_mm: float | None
     scale: float
     session: object  # design.studio.DesignSession
-    describe_cache: dict | None = None
+    describe_cache: bytes | None = None
 
 
 class Studio:
@@ -75,10 +75,14 @@ class Studio:
         scale_to = entry.scale_to_mm if scale_to_mm is None else float(scale_to_mm)
         if scale_to is not None and not (1.0 <= scale_to <= 2000.0):
             raise HTTPException(400, f"scale_to_mm {scale_to:g} refused: give 1-2000 mm (the longest side)")
+        cached = self.ws.checked_mesh(entry.path, scale_to)
+        if cached is not None:
+            return *cached, entry, scale_to
         try:
             mesh, rep = work.load_scaled(entry.path, scale_to, max_triangles=self.ws.max_triangles)
         except MeshError as exc:
             raise MeshRefused(entry, exc) from None
+        self.ws.keep_checked_mesh(entry.path, scale_to, mesh, rep)
         return mesh, rep, entry, scale_to
 
     def open(self, mesh_id: str, scale_to_mm) -> dict:
@@ -369,12 +373,12 @@ def _session_routes(app: FastAPI, studio: Studio) -> None:
     @app.get("/studio/api/sessions/{sid}", tags=["studio"], summary="Mesh, skeleton and sections of a session")
     def session(sid: str):
         o = studio.session(sid)
-        out = o.describe_cache
-        if out is None:  # the session never changes: describe it once
+        if o.describe_cache is None:  # the session never changes: describe and encode it once
             out = o.session.describe()
             out["mesh"] |= {"id": o.mesh_id, "name": o.name, "scale": o.scale, "scale_to_mm": o.scale_to_mm}
-            o.describe_cache = out
-        return out
+            # encoded here, not by FastAPI's generic encoder, which takes 0.3 s over the 43k Armadillo's loops
+            o.describe_cache = json.dumps(out, separators=(",", ":")).encode()
+        return Response(o.describe_cache, media_type="application/json")
 
     @app.get("/studio/api/sessions/{sid}/geometry.bin", tags=["studio"], summary="The session's mesh, binary")
     def geometry(sid: str):

@@ -12,12 +12,15 @@ must stay inside the workspace, so a link to elsewhere is refused (403) and left
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import re
 import threading
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from fastapi import HTTPException
 
 log = logging.getLogger(__name__)
@@ -99,6 +102,36 @@ class Workspace:
         if p.suffix.lower() not in MESH_FORMATS or not p.is_file():
             raise HTTPException(404, f"no mesh {mesh_id!r} in the workspace")
         return MeshEntry(p.name, p.name, p, False, None)
+
+    def _checked_key(self, path: Path, scale_to_mm) -> Path:
+        st = path.stat()
+        key = hashlib.sha256(f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{scale_to_mm!r}".encode()).hexdigest()
+        return self.private / "cache" / "checked" / f"{key}.npz"
+
+    def checked_mesh(self, path: Path, scale_to_mm):
+        """(mesh, load report) of a file already checked and scaled, or None: parsing and checking the 43k
+        Armadillo takes about half a second of a first open's 2 s budget.  Keyed by path, size, modification
+        time and scale, so an edited file is checked again."""
+        import trimesh
+
+        p = self._checked_key(path, scale_to_mm)
+        if not p.is_file():
+            return None
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                mesh = trimesh.Trimesh(z["vertices"], z["faces"], process=False)
+                rep = json.loads(bytes(z["report"]).decode())
+        except (OSError, ValueError, KeyError):
+            return None  # a damaged cache entry is only a slower open
+        return mesh, rep
+
+    def keep_checked_mesh(self, path: Path, scale_to_mm, mesh, report) -> None:
+        p = self._checked_key(path, scale_to_mm)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_suffix(f".{threading.get_ident()}.tmp.npz")
+        np.savez(tmp, vertices=np.asarray(mesh.vertices, float), faces=np.asarray(mesh.faces, np.int64),
+                 report=np.frombuffer(json.dumps(report, default=str).encode(), np.uint8))
+        tmp.replace(p)
 
     def skeleton_path(self, sha256: str) -> Path:
         return self.private / "cache" / sha256 / "skeleton.json"
