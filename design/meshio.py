@@ -253,6 +253,27 @@ def _read_binary_stl(path: Path, *, max_triangles: int, warnings: list) -> trime
     return trimesh.Trimesh(vertices, np.arange(len(vertices), dtype=np.int64).reshape(-1, 3), process=False)
 
 
+def _check_3mf_size(path: Path, max_triangles: int) -> None:
+    """Refuse a 3MF whose zip entries would unpack to more than a model of ``max_triangles`` needs.
+
+    A 3MF is a zip: a few MB can unpack to GB (a zip bomb), so its size on disk bounds nothing.  The
+    entries' declared sizes do: Python's zipfile stops every entry at its declared size (and then fails its
+    CRC check), so what trimesh reads is at most their sum.
+    """
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            unpacked = sum(i.file_size for i in z.infolist())
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise MeshError(f"{path}: cannot read it as a 3MF mesh (not a zip archive: {exc})",
+                        {"unreadable": {"error": str(exc)}}) from None
+    if unpacked > max_triangles * _TEXT_BYTES_PER_TRIANGLE:
+        raise MeshError(f"{path}: unpacks to {unpacked / 1e6:.0f} MB, more than a 3MF file of {max_triangles} "
+                        "triangles (the most accepted; --max-triangles raises it) needs",
+                        {"too_large": {"unpacked_bytes": unpacked}})
+
+
 def load_mesh(path, *, scale_to=None, repair=False, max_triangles=DEFAULT_MAX_TRIANGLES):
     """Load a mesh file, check it, optionally repair it, and rescale it.
 
@@ -297,6 +318,8 @@ def load_mesh(path, *, scale_to=None, repair=False, max_triangles=DEFAULT_MAX_TR
             raise MeshError(f"{path}: {size / 1e6:.0f} MB is more than a {suffix[1:].upper()} file of "
                             f"{max_triangles} triangles (the most accepted; --max-triangles raises it) needs",
                             {"too_large": {"size_bytes": size}})
+        if suffix == ".3mf":
+            _check_3mf_size(path, max_triangles)
         if suffix == ".stl":
             try:  # an ASCII STL must be text: trimesh would guess another encoding (and needs a module for it)
                 path.read_bytes().decode("utf-8")

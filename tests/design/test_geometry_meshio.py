@@ -129,3 +129,24 @@ def test_lizard_refused_then_repaired_and_reported():
     assert any("relaxed 255 self-intersecting face pairs" in r for r in rep["repairs"])
     assert inspect_mesh(mesh) == {}
     assert mesh.extents.max() == pytest.approx(120.0)
+
+
+def test_a_3mf_zip_bomb_is_refused_before_it_is_unpacked(tmp_path):
+    import zipfile
+
+    box = tmp_path / "box.3mf"
+    _box().export(str(box))
+    bomb = tmp_path / "bomb.3mf"
+    with zipfile.ZipFile(box) as src, zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as dst:
+        for item in src.infolist():
+            dst.writestr(item, src.read(item))
+        dst.writestr("3D/padding.xml", b" " * 30_000_000)  # 30 MB of spaces packs into ~30 kB
+    assert bomb.stat().st_size < 200_000
+    with pytest.raises(MeshError, match="unpacks to 30 MB") as err:
+        load_mesh(bomb, max_triangles=1000)
+    assert "too_large" in err.value.problems
+    assert len(load_mesh(bomb)[0].faces) == 12  # under the default limit it is an ordinary box
+    not_zip = tmp_path / "text.3mf"
+    not_zip.write_text("solid nothing\n")
+    with pytest.raises(MeshError, match="not a zip archive"):
+        load_mesh(not_zip)
