@@ -351,3 +351,38 @@ def test_token_on_every_route_page_and_socket(tmp_path):
     fresh = TestClient(app)
     with fresh.websocket_connect(f"/studio/ws/0123456789abcdef?token={TOKEN}") as s:
         assert "no open session" in json.loads(s.receive_text())["error"]
+
+
+def test_bendlab_serve_workspace_serves_the_studio(tmp_path):
+    """The command a designer types: `bendlab serve --workspace DIR --models DIR`, as its own process."""
+    import subprocess
+    import sys
+    import time
+
+    import httpx
+
+    from tests.app.studio_fixtures import free_port
+
+    ws, models = make_workspace(tmp_path)
+    bad = subprocess.run([sys.executable, "-c", "from bendlab.cli import main; main()", "serve", "--models", str(models)],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--workspace" in bad.stderr
+    none = subprocess.run([sys.executable, "-c", "from bendlab.cli import main; main()", "serve"], capture_output=True, text=True, timeout=60)
+    assert none.returncode == 2 and "nothing to serve" in none.stderr
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-c", "from bendlab.cli import main; main()", "serve", "--workspace", str(ws), "--models",
+                             str(models), "--port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        deadline, info = time.monotonic() + 60, None
+        while time.monotonic() < deadline and info is None:
+            try:
+                info = httpx.get(f"http://127.0.0.1:{port}/studio/api/models", timeout=2).json()
+            except httpx.HTTPError:
+                time.sleep(0.2)
+        assert info and info[0]["id"] == "tpu-sim"
+        assert "importmap" in httpx.get(f"http://127.0.0.1:{port}/studio").text
+    finally:
+        proc.terminate()
+        _, err = proc.communicate(timeout=30)
+    assert f"design studio: http://127.0.0.1:{port}/studio" in err
