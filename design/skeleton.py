@@ -257,18 +257,25 @@ def load_skeleton(path) -> Skeleton:
         data = json.loads(Path(path).read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise SkeletonError(f"{path}: cannot read a skeleton JSON ({exc})") from exc
-    if data.get("schema") != SCHEMA:
-        raise SkeletonError(f"{path}: schema must be {SCHEMA!r}, got {data.get('schema')!r}")
+    return skeleton_from_dict(data, where=str(path), advice="; rewrite it with `bendlab skeleton`")
+
+
+def skeleton_from_dict(data, *, where: str, advice: str = "") -> Skeleton:
+    """A :class:`Skeleton` from its JSON dict (:meth:`Skeleton.to_json_dict`); raises :class:`SkeletonError`
+    starting with ``where`` (a file, or the document holding it) and ending with ``advice``."""
+    if not isinstance(data, dict) or data.get("schema") != SCHEMA:
+        got = data.get("schema") if isinstance(data, dict) else type(data).__name__
+        raise SkeletonError(f"{where}: schema must be {SCHEMA!r}, got {got!r}")
     try:
         branches = tuple(Branch(points_mm=np.asarray(b["points_mm"], float), normals=np.asarray(b["normals"], float),
                                 start_node=int(b["start_node"]), end_node=int(b["end_node"]),
                                 terminal=bool(b["terminal"])) for b in data["branches"])
         nodes = np.asarray(data["nodes_mm"], float)
     except (KeyError, TypeError, ValueError) as exc:
-        raise SkeletonError(f"{path}: bad branch entry ({exc}); rewrite it with `bendlab skeleton`") from exc
+        raise SkeletonError(f"{where}: bad branch entry ({exc}){advice}") from exc
     for i, b in enumerate(branches):
         if b.points_mm.ndim != 2 or b.points_mm.shape[1] != 3 or b.normals.shape != b.points_mm.shape:
-            raise SkeletonError(f"{path}: branches[{i}] points_mm and normals must both be (N, 3)")
+            raise SkeletonError(f"{where}: branches[{i}] points_mm and normals must both be (N, 3)")
     return Skeleton(branches=branches, nodes_mm=nodes)
 
 

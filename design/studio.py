@@ -41,9 +41,9 @@ import numpy as np
 import mechanics
 from design.field import ThicknessField, skeleton_sections
 from design.models.base import ALPHA_MAX, ExtrapolationWarning
-from design.skeleton import MIN_BRANCH_SAMPLES, SCHEMA as SKELETON_SCHEMA, Branch, Skeleton, SkeletonError
+from design.skeleton import MIN_BRANCH_SAMPLES, Skeleton, SkeletonError, skeleton_from_dict
 from design.tolerances import NORM_FLOOR
-from design.tube import DETERMINED_MOMENT_FRAC, SHORTFALL_FRAC
+from design.tube import DETERMINED_MOMENT_FRAC, SHORTFALL_FRAC, DesignModel
 from recordkit import json_safe, software_version, utc_now
 
 SCHEMA = "bendlab.studio-design/1"
@@ -70,21 +70,12 @@ _MODEL_CACHE_SIZE = 4
 _FRAME_HEADER = struct.Struct("<I")
 
 
-class StudioModel(Protocol):
-    """What a session needs of a thickness model (``design.models.ThicknessModel`` satisfies it)."""
+class StudioModel(DesignModel, Protocol):
+    """What a session needs of a thickness model: tube design's, plus the envelope (``t_min_mm``,
+    ``t_max_mm``, ``min_bore_mm``, ``diameter_range_mm``, ``metric_range_per_mm``) it flags against;
+    ``design.models.ThicknessModel`` satisfies it."""
 
-    method: str
-    envelope: object  # t_min_mm, t_max_mm, diameter_range_mm, metric_range_per_mm
-    force_n: float
-    free_length_mm: float
-
-    def thickness_mm(self, diameter_mm, metric_per_mm): ...
-
-    def metric_per_mm(self, diameter_mm, thickness_mm): ...
-
-    def thickness_bounds_mm(self, diameter_mm): ...
-
-    def effective_modulus_mpa(self, diameter_mm, thickness_mm): ...
+    envelope: object
 
 
 def mesh_sha256(mesh) -> str:
@@ -862,19 +853,10 @@ def skeleton_from_document(doc) -> Skeleton:
         When the document holds no readable ``bendlab.skeleton/1`` skeleton.
     """
     data = doc.get("skeleton") if isinstance(doc, dict) else None
-    if not isinstance(data, dict) or data.get("schema") != SKELETON_SCHEMA:
-        raise DesignDocumentError(f"the design holds no skeleton of schema {SKELETON_SCHEMA!r}")
     try:
-        branches = tuple(Branch(points_mm=np.asarray(b["points_mm"], float), normals=np.asarray(b["normals"], float),
-                                start_node=int(b["start_node"]), end_node=int(b["end_node"]),
-                                terminal=bool(b["terminal"])) for b in data["branches"])
-        nodes = np.asarray(data["nodes_mm"], float)
-    except (KeyError, TypeError, ValueError, SkeletonError) as exc:
-        raise DesignDocumentError(f"the design's skeleton has a bad branch entry ({exc})") from exc
-    for i, b in enumerate(branches):
-        if b.points_mm.ndim != 2 or b.points_mm.shape[1] != 3 or b.normals.shape != b.points_mm.shape:
-            raise DesignDocumentError(f"the design's skeleton branch {i}: points_mm and normals must both be (N, 3)")
-    return Skeleton(branches=branches, nodes_mm=nodes)
+        return skeleton_from_dict(data, where="the design's skeleton")
+    except SkeletonError as exc:
+        raise DesignDocumentError(str(exc)) from exc
 
 
 def read_design_document(doc, session: DesignSession) -> dict:

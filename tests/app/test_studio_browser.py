@@ -115,6 +115,18 @@ def test_open_drag_recolour_hollow_download(browser, server, tmp_path):
     assert "mm" in legend
 
     dragged, pinned = _pick_branches(page)
+    # hovering a sample point with a section shows its loop (cyan) and says its diameter
+    sec = page.evaluate(f"""(() => {{ const st = window.studio.state;
+        const secs = st.session.sections.filter(s => s.branch === {dragged});
+        return secs[Math.floor(secs.length / 2)]; }})()""")
+    at = page.evaluate(f"window.studio.screenOf({sec['branch']}, {sec['point']})")
+    page.mouse.move(at["x"], at["y"])
+    page.get_by_test_id("hover").wait_for(state="visible", timeout=5_000)
+    assert f"section {sec['section']}" in page.get_by_test_id("hover").inner_text()
+    assert "mm" in page.get_by_test_id("hover").inner_text()
+    assert page.evaluate("window.studio.viewer.loop !== null && window.studio.viewer.loop.visible")
+    _canvas_pixels(page, tmp_path / "1b-hover.png")
+    page.mouse.move(5, 5)
     page.evaluate(f"window.studio.setFree({pinned}, false)")
     page.evaluate("window.studio.setMode('tip')")
     colours0 = np.asarray(page.evaluate("window.studio.vertexColours()"), np.uint8).reshape(-1, 3)

@@ -273,25 +273,20 @@ function applyChanges(changes, which) {
   requestField();
 }
 
-function undo() {
-  const e = history.undo.pop();
+// undo and redo move a whole drag between the two stacks, applying its "before" or "after" points
+function replay(from, to, side, verb) {
+  const e = from.pop();
   if (!e) return false;
-  applyChanges(e.changes, "before");
-  history.redo.push(e);
+  applyChanges(e.changes, side);
+  to.push(e);
   refreshHistoryButtons();
-  setStatus(`undid: ${e.label}`);
+  setStatus(`${verb}: ${e.label}`);
   return true;
 }
 
-function redo() {
-  const e = history.redo.pop();
-  if (!e) return false;
-  applyChanges(e.changes, "after");
-  history.undo.push(e);
-  refreshHistoryButtons();
-  setStatus(`redid: ${e.label}`);
-  return true;
-}
+function undo() { return replay(history.undo, history.redo, "before", "undid"); }
+
+function redo() { return replay(history.redo, history.undo, "after", "redid"); }
 
 function refreshHistoryButtons() {
   $("undo").disabled = history.undo.length === 0;

@@ -173,6 +173,11 @@ export class Viewer {
     const d = new THREE.Vector3(...(dirs[side] || dirs.front)).normalize();
     const center = box.getCenter(new THREE.Vector3());
     const dist = this.camera.position.distanceTo(this.controls.target);
+    this.aim(center, d, dist);
+  }
+
+  // look at `center` from `dist` along the unit direction `d`, y up
+  aim(center, d, dist) {
     this.controls.target.copy(center);
     this.camera.position.copy(center).addScaledVector(d, dist);
     this.camera.up.set(0, 1, 0);
@@ -464,11 +469,7 @@ export class Viewer {
       .normalize();
     const fov = THREE.MathUtils.degToRad(this.camera.fov);
     const dist = 1.1 * radius / Math.sin(fov / 2) / Math.min(1, this.camera.aspect);
-    this.controls.target.copy(center);
-    this.camera.position.copy(center).addScaledVector(d, dist);
-    this.camera.up.set(0, 1, 0);
-    this.controls.update();
-    this.requestRender();
+    this.aim(center, d, dist);
   }
 
   showView(which) {
