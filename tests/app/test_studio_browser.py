@@ -165,7 +165,9 @@ def test_open_drag_recolour_hollow_download(browser, server, tmp_path):
     page.get_by_test_id("hollow").click()
     page.get_by_test_id("progress").wait_for(state="visible")
     page.get_by_test_id("download-stl").wait_for(state="visible", timeout=180_000)
-    assert page.evaluate("window.studio.state.hollow && window.studio.state.hollow.counts.innerFaces") > 1000
+    # the links come with the result; the cut-away view once its mesh has loaded
+    page.wait_for_function("window.studio.state.hollow && window.studio.state.hollow.counts", timeout=60_000)
+    assert page.evaluate("window.studio.state.hollow.counts.innerFaces") > 1000
     page.wait_for_timeout(300)
     _canvas_pixels(page, tmp_path / "3-hollowed.png")
     # the cut-away (the page opens it halfway): moving the clipping plane shows the inner shell elsewhere

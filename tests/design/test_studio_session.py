@@ -267,9 +267,14 @@ def test_diameters_outside_the_campaign_extrapolate(armadillo, trained):
     np.testing.assert_allclose(up.section_by[outside], np.maximum(d / d1, d0 / d)[outside])
     assert np.all(up.section_by[~outside] == 1.0)
     msgs = [r["message"] for r in up.regions if r["kind"] == "extrapolates"]
+    assert msgs
+    # each run of sections names its worst one; the skeleton (MSLS, not deterministic) decides whether the
+    # widest section shares a run with a thin tip, so look up the run that holds it
     big = int(np.argmax(d))
-    assert any(f"D {d[big]:.1f} mm lies {d[big] / d1:.3g}x outside the campaign's diameters 6-14 mm" in m
-               for m in msgs)
+    reg = next(r for r in up.regions if r["kind"] == "extrapolates" and big in r["sections"])
+    w = max(reg["sections"], key=lambda k: up.section_by[k])
+    assert reg["worst"] == pytest.approx(up.section_by[w]) and up.section_by[w] >= d[big] / d1
+    assert f"D {d[w]:.1f} mm lies {up.section_by[w]:.3g}x outside the campaign's diameters 6-14 mm" in reg["message"]
     assert np.any(up.vertex_flags & EXTRAPOLATES)
 
 
