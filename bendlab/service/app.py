@@ -15,6 +15,10 @@ a campaign whose metadata cannot be read is listed by ``GET /campaigns`` with an
 409 Conflict, not 5xx: the request is sound and names something that exists, but the stored state conflicts
 with answering it until the file is repaired (``bendlab dataset check --repair``); a 5xx would say the
 service is broken and invite retries that cannot help, and a 404 would say the test does not exist.
+
+The live bench page (``/bench``, :mod:`bendlab.service.bench`) is the one part that writes into the data
+folder: a control request (pause, resume, abort) for a running campaign's runner, and its line in the
+campaign's log.
 """
 
 from __future__ import annotations
@@ -165,6 +169,9 @@ def build_app(settings: ServiceSettings) -> FastAPI:
     _campaign_routes(app, store, errors)
     _test_routes(app, store, errors)
     _model_routes(app, store, errors)
+    from bendlab.service.bench import register_bench
+
+    register_bench(app, store, token=token)  # the live bench page, /bench
     _answer_400_in_schema(app, token=bool(token))
     return app
 

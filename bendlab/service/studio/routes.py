@@ -20,6 +20,7 @@ from fastapi import Body, FastAPI, HTTPException, Request, WebSocket, WebSocketD
 from fastapi.responses import FileResponse, JSONResponse, Response
 from starlette.concurrency import run_in_threadpool
 
+from bendlab.service.static import static_file
 from bendlab.service.studio import work
 from bendlab.service.studio.jobs import JobRunner
 from bendlab.service.studio.workspace import ModelShelf, Workspace, checked_id
@@ -32,9 +33,6 @@ GRIDS = (64, 96, 128, 192, 256, 384)
 DEFAULT_GRID = 256
 #: Sessions kept in memory (each holds its mesh and a factorized Laplacian: ~50 MB for 43k triangles).
 MAX_SESSIONS = 4
-_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
-          ".css": "text/css; charset=utf-8", ".json": "application/json", ".png": "image/png",
-          ".svg": "image/svg+xml", ".txt": "text/plain; charset=utf-8", ".md": "text/plain; charset=utf-8"}
 _RESULT_FILES = {"hollowed.stl": "model/stl", "hollowed.3mf": "model/3mf", "hollowed.bin": "application/octet-stream",
                  "design.json": "application/json", "report.json": "application/json",
                  "tube.stl": "model/stl", "thickness.png": "image/png"}
@@ -237,11 +235,7 @@ def register_studio(app: FastAPI, studio: Studio) -> None:
 
 
 def _static_file(rel: str) -> FileResponse:
-    p = (STATIC / rel).resolve()
-    if not p.is_relative_to(STATIC) or not p.is_file():
-        raise HTTPException(404, f"no studio file {rel!r}")
-    return FileResponse(p, media_type=_TYPES.get(p.suffix.lower(), "application/octet-stream"),
-                        headers={"Cache-Control": "no-cache"})
+    return static_file(STATIC, rel, what="studio")
 
 
 def _page_routes(app: FastAPI) -> None:
