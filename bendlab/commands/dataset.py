@@ -174,11 +174,19 @@ def run_cmd(
                f"{sample.length_mm:g} mm long) and press Enter", default="", show_default=False)
         reporter.progress.start()
 
+    # the bench page (/bench of `bendlab serve --data`): a live view beside the campaign, and pause / resume /
+    # abort from it (abort sets `stop`, as Ctrl-C does); see bendlab.live
+    from bendlab.live import TeeReporter, live_run_context, unless_stopped
+
+    live, close_live = live_run_context(out, stop, rig_config=config, max_attempts=max_attempts,
+                                        notice=lambda text: console.print(f"[yellow]{text}[/yellow]"))
+    summary = None
     previous = signal.signal(signal.SIGINT, on_sigint)
     try:
         summary = run_campaign(plan, rig_config=config, out=out, on_failure=on_failure, max_attempts=max_attempts,
                                operator=operator or getpass.getuser(), printer=printer, stop=stop,
-                               reporter=reporter, ask=ask, insert=None if config.sim is not None else insert,
+                               reporter=TeeReporter(reporter, live), ask=ask,
+                               insert=None if config.sim is not None else unless_stopped(insert, stop),
                                slope_check=slope_check)
     except KeyboardInterrupt:
         reporter.close()
@@ -191,6 +199,7 @@ def run_cmd(
         fail(str(exc), EXIT_BAD_INPUT)
     finally:
         signal.signal(signal.SIGINT, previous)
+        close_live(summary)
     reporter.close()
     if as_json:
         print_json(summary.to_json_dict())
