@@ -1,9 +1,12 @@
 """``bendlab demo``: the main job end to end on the simulated rig.
 
-Plan and run a 45-tube calibration campaign (time-scaled), train the thickness model (``auto``), design
-three tubes for three target bends with each design method, hollow them, load each hollowed part (its own
-cross-sections) into the simulator, bend-test and photograph it, verify the photo against the target and
-write a report folder (tables, plots, meshes, README.md).
+Plan and run a 45-tube calibration campaign (time-scaled), train the thickness model (``auto``) and compare
+the methods -- the stages of ``bendlab calibrate`` (:class:`bendlab.calibrate.Calibration`), so a rerun
+resumes or skips them the same way -- then design three tubes for three target bends with each design
+method, hollow them, load each hollowed part (its own cross-sections) into the simulator, bend-test and
+photograph it, verify the photo against the target and write a report folder: the HTML report
+(``report/report.html``, :func:`bendlab.report.write_report` with the designed tubes), meshes, plots,
+``summary.json`` and a short ``README.md`` that links them.
 """
 
 from __future__ import annotations
@@ -18,6 +21,8 @@ import numpy as np
 DEFAULT_RIG = Path(__file__).resolve().parents[1] / "configs" / "rig-sim.toml"
 DIAMETER_MM = 10.0
 METHODS = ("paper", "load-aware")
+#: The demo's material label (its plan's and campaign's).
+MATERIAL = "demo-tpu"
 
 
 def _console(quiet: bool):
@@ -47,7 +52,9 @@ def run_demo(out, *, seed: int = 1, grid: int = 256, quiet: bool = False, rig_pa
     n_random, grid_plan
         Campaign size (the paper's: 20 random + 5 x 5).
     """
+    from bendlab.calibrate import Calibration
     from bendlab.campaign import PhotoMeasurer
+    from bendlab.console import RichReporter
 
     con = _console(quiet)
     t_start = time.monotonic()
@@ -57,38 +64,60 @@ def run_demo(out, *, seed: int = 1, grid: int = 256, quiet: bool = False, rig_pa
     cfg = _simulated_rig_config(rig_path, [f"sim.seed={seed}", *overrides])
     measurer = PhotoMeasurer.from_config(cfg.camera, source=cfg.source)  # bad camera files fail before the campaign
 
-    con.rule("[bold]1/4 calibration campaign")
-    t0 = time.monotonic()
-    h5, summary = _calibration_campaign(cfg, out, seed=seed, n_random=n_random, grid_plan=grid_plan,
-                                        con=con, quiet=quiet)
-    timings["campaign_s"] = time.monotonic() - t0
-    con.print(f"campaign: {summary.n_ok}/{summary.n_planned} ok in {timings['campaign_s']:.0f} s -> {h5}")
+    with Calibration(MATERIAL, out=out, rig_config=cfg, seed=seed, progress=None if quiet else con.print) as cal:
+        con.rule("[bold]1/4 calibration campaign")
+        t0 = time.monotonic()
+        plan = cal.plan(grid=tuple(grid_plan), n_random=n_random)
+        ran = cal.campaign(plan, on_failure="retry", operator="bendlab demo", printer="simulated",
+                           reporter=None if quiet else RichReporter(con))
+        cal.check()
+        camp = cal.record["stages"]["campaign"]["outputs"]
+        timings["campaign_s"] = time.monotonic() - t0
+        con.print(f"campaign: {camp['n_ok']}/{camp['n_planned']} ok in {timings['campaign_s']:.0f} s -> "
+                  f"{cal.campaign_path}")
 
-    con.rule("[bold]2/4 thickness model")
-    t0 = time.monotonic()
-    model, rows = _thickness_model(h5, out, seed=seed, con=con)
-    timings["learning_s"] = time.monotonic() - t0
+        con.rule("[bold]2/4 thickness model")
+        t0 = time.monotonic()
+        trained = cal.model()
+        rows = cal.comparison()
+        model = trained.model
+        (out / "models.json").write_text(json.dumps(rows, indent=1, default=float))
+        if trained.results:
+            import design.models
 
-    con.rule("[bold]3/4 designed tubes")
-    t0 = time.monotonic()
-    tubes = _designed_tubes(cfg, model, out, grid=grid, measurer=measurer, con=con)
-    timings["designed_tubes_s"] = time.monotonic() - t0
+            con.print(design.models.format_table(list(trained.results)))
+        con.print(f"model: {model.method} (auto, by cross-validation) -> {cal.model_path}")
+        timings["learning_s"] = time.monotonic() - t0
 
-    con.rule("[bold]4/4 report")
+        con.rule("[bold]3/4 designed tubes")
+        t0 = time.monotonic()
+        tubes = _designed_tubes(cfg, model, out, grid=grid, measurer=measurer, con=con)
+        timings["designed_tubes_s"] = time.monotonic() - t0
+
+        con.rule("[bold]4/4 report")
+        plots = [{**t, "plot": _plot_of(out / "tubes" / t["tube"])} for t in tubes]
+        html = cal.report(tubes=plots, title="bendlab demo: calibration, designed tubes, verification")
+        cal.save(status="done")
     timings["total_s"] = time.monotonic() - t_start
     result = {
         "out": str(out),
-        "campaign": {"path": str(h5), "n_ok": summary.n_ok, "n_planned": summary.n_planned,
-                     "n_tests_run": summary.n_tests_run},
-        "model": {"path": str(out / "model.json"), "method": model.method},
+        "campaign": {"path": str(cal.campaign_path), "n_ok": camp["n_ok"], "n_planned": camp["n_planned"],
+                     "n_tests_run": 0 if ran is None else ran.n_tests_run},
+        "model": {"path": str(cal.model_path), "method": model.method},
         "model_comparison": rows,
         "tubes": tubes,
         "timings_s": timings,
     }
     (out / "summary.json").write_text(json.dumps(result, indent=1, default=float))
-    _write_report(out, result)
-    con.print(f"report: {out / 'README.md'}  ({timings['total_s']:.0f} s in all)")
+    _write_readme(out, result, html)
+    con.print(f"report: {html}  ({timings['total_s']:.0f} s in all; {out / 'README.md'})")
     return result
+
+
+def _plot_of(folder: Path):
+    """The tube's verification plot, or None when its bend test gave no photo to verify."""
+    plot = folder / "verify.png"
+    return str(plot) if plot.is_file() else None
 
 
 def _simulated_rig_config(rig_path, sets):
@@ -100,47 +129,6 @@ def _simulated_rig_config(rig_path, sets):
     if cfg.sim is None or cfg.camera is None:
         raise ValueError(f"{rig_path}: the demo needs a simulated rig with a [camera] (kind = 'sim')")
     return cfg
-
-
-def _calibration_campaign(cfg, out: Path, *, seed, n_random, grid_plan, con, quiet):
-    """Plan (``plan.csv``) and run (or resume) the calibration campaign into ``campaign.h5``.
-
-    Returns the campaign file's path and the runner's summary.
-    """
-    import dataset
-    from bendlab.campaign import run_campaign
-    from bendlab.console import RichReporter
-
-    plan = dataset.make_plan(material="demo-tpu", seed=seed, grid=tuple(grid_plan), n_random=n_random)
-    dataset.write_plan_csv(out / "plan.csv", plan)
-    h5 = out / "campaign.h5"
-    reporter = None if quiet else RichReporter(con)
-    try:
-        summary = run_campaign(plan, rig_config=cfg, out=h5, on_failure="retry", reporter=reporter,
-                               operator="bendlab demo", printer="simulated")
-    finally:
-        if reporter is not None:
-            reporter.close()
-    return h5, summary
-
-
-def _thickness_model(h5: Path, out: Path, *, seed, con):
-    """Train the thickness model (``auto``: the method cross-validation picks) on the campaign.
-
-    Writes ``model.json`` and the methods' comparison ``models.json``; returns the model and those rows.
-    """
-    import dataset
-    import design.models
-
-    trained = design.models.train_with_results(dataset.load(h5), dataset.load_metadata(h5), method="auto",
-                                               seed=seed, campaign={"path": str(h5)})
-    model = trained.model
-    model.save(out / "model.json")
-    rows = [r.summary() for r in trained.results]
-    (out / "models.json").write_text(json.dumps(rows, indent=1, default=float))
-    con.print(design.models.format_table(list(trained.results)))
-    con.print(f"model: {model.method} (auto, by cross-validation) -> {out / 'model.json'}")
-    return model, rows
 
 
 def _designed_tubes(cfg, model, out: Path, *, grid, measurer, con) -> list[dict]:
@@ -223,33 +211,28 @@ def _truth_error(truth, meas):
     return float(d.max())
 
 
-def _write_report(out: Path, result: dict) -> None:
+def _write_readme(out: Path, result: dict, html: Path) -> None:
+    """A short README: the summary numbers, what is where, and the link to the HTML report."""
+    camp, model = result["campaign"], result["model"]
+    report = html.relative_to(out).as_posix()
     lines = [
-        "# bendlab demo report", "",
-        f"Campaign: {result['campaign']['n_ok']}/{result['campaign']['n_planned']} tubes ok "
-        f"(`campaign.h5`, plan in `plan.csv`). Model: `{result['model']['method']}` (`model.json`).", "",
-        "## Thickness models (cross-validated on the campaign)", "",
+        "# bendlab demo", "",
+        f"**[The report]({report})** (one self-contained HTML file: the campaign, the models compared, the "
+        "designed tubes with their verification plots, the photos and the force holds).", "",
+        f"Campaign: {camp['n_ok']}/{camp['n_planned']} tubes ok. Model: `{model['method']}` (picked by "
+        "cross-validation).", "",
+        "| tube | method | measured max dev (%) | pass |", "|---|---|---|---|",
     ]
-    rows = result["model_comparison"]
-    if rows:
-        keys = list(rows[0].keys())
-        lines += ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
-        for r in rows:
-            lines.append("| " + " | ".join(_cell(r.get(k)) for k in keys) + " |")
-    lines += ["", "## Designed tubes (D = 10 mm, bent on the simulated rig, measured from the photo)", "",
-              "| tube | method | wall (mm) | predicted max dev (%) | measured max dev (%) | rms (%) | pass |",
-              "|---|---|---|---|---|---|---|"]
     for r in result["tubes"]:
-        lines.append(f"| {r['tube']} | {r['method']} | {r['wall_min_mm']:.2f}-{r['wall_max_mm']:.2f} | "
-                     f"{r['predicted_max_deviation_pct']:.2f} | {_fmt(r['max_deviation_pct'])} | "
-                     f"{_fmt(r['rms_deviation_pct'])} | {'yes' if r['pass'] else 'no'} |")
-    lines += ["", "Each tube folder under `tubes/` holds `design.json`, the hollowed `tube.stl`, the photo and "
-              "`verify.png` (designed dashed, measured solid).", "",
+        lines.append(f"| {r['tube']} | {r['method']} | {_fmt(r['max_deviation_pct'])} | {'yes' if r['pass'] else 'no'} |")
+    lines += ["", "What is where:", "",
+              f"- `{report}`: the report",
+              "- `plan.csv`, `campaign.h5` (tests in `campaign.tests/`): the calibration campaign",
+              "- `model.json`: the thickness model; `comparison.json`, `comparison.csv`, `models.json`: the methods "
+              "compared",
+              "- `tubes/<target>-<method>/`: `design.json`, the hollowed `tube.stl`, `photo.png`, `verify.png` "
+              "(designed dashed, measured solid), `verify.json`; `target-*.json`: the target curves",
+              "- `summary.json`: these numbers; `calibration.json`: the calibration stages (inputs, times, versions)",
+              "",
               "Timings (s): " + ", ".join(f"{k} {v:.0f}" for k, v in result["timings_s"].items()), ""]
     (out / "README.md").write_text("\n".join(lines))
-
-
-def _cell(v):
-    if isinstance(v, float):
-        return f"{v:.3g}"
-    return "" if v is None else str(v)

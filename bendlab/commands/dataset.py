@@ -96,62 +96,32 @@ def _check_campaign_out(out: Path) -> None:
         fail(f"--out {out}: {parent} is a file, not a folder")
 
 
-@campaign_app.command("run")
-def run_cmd(
-    plan_csv: Path = typer.Argument(..., help="Plan CSV (from `bendlab campaign plan`, maybe edited)."),
-    rig: Path = typer.Option(..., "--rig", help="Rig config (TOML), for example configs/rig-sim.toml."),
-    out: Path = typer.Option(..., "--out", help="Campaign file (.h5); an existing one is resumed."),
-    overrides: List[str] = typer.Option([], "--set", help="Override a rig config key: KEY=VALUE (repeatable)."),
-    on_failure: str = typer.Option("ask", "--on-failure", help="After a failed test: retry, skip or ask."),
-    max_attempts: int = typer.Option(3, "--max-attempts", help="Tests per sample before it is left failed."),
-    operator: str = typer.Option("", "--operator", help="Who runs the campaign (default: the login name)."),
-    printer: str = typer.Option("", "--printer", help="Printer the tubes came from."),
-    min_bore_mm: float = typer.Option(0.0, "--min-bore", help="Refuse plan rows with a bore under this, mm."),
-    slope_check: bool = typer.Option(True, "--slope-check/--no-slope-check",
-                                     help="Fail a test whose photo slope disagrees with the vise deflection."),
-    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
-):
-    """Run (or resume) a campaign: each planned tube is bend-tested, photographed, measured and stored.
-
-    Ctrl-C once: the test in flight is aborted (the vise retracts), stored as interrupted, and the run ends;
-    run the same command again to resume.  Ctrl-C twice: stop at once (the test in flight is lost and redone).
-    """
-    import getpass
-
-    from rich.console import Console
-
-    from confkit import ConfigError
-    from dataset import CampaignError, CsvError, read_plan_csv
-
-    if on_failure not in ("retry", "skip", "ask"):
-        fail(f"--on-failure {on_failure!r}: use retry, skip or ask")
-    if on_failure == "ask" and not sys.stdin.isatty():
+def on_failure_policy(given: str | None) -> tuple[str, str]:
+    """The ``--on-failure`` policy to use and why: as given (``ask`` refused without a terminal), else ``ask``
+    at a terminal and ``retry`` when stdin is not one (a script, a service, CI: nobody to ask)."""
+    if given is None:
+        if sys.stdin.isatty():
+            return "ask", "the default at a terminal"
+        return "retry", "the default when stdin is not a terminal"
+    if given not in ("retry", "skip", "ask"):
+        fail(f"--on-failure {given!r}: use retry, skip or ask")
+    if given == "ask" and not sys.stdin.isatty():
         fail("--on-failure ask needs a terminal; pass --on-failure retry or --on-failure skip")
-    if max_attempts < 1:
-        fail("--max-attempts must be >= 1")
-    _check_campaign_out(out)
-    try:
-        plan = read_plan_csv(plan_csv, min_bore_mm=min_bore_mm)
-    except CsvError as exc:
-        fail(str(exc))
-    from rig.config import load_rig_config
+    return given, "given"
 
-    try:
-        config = load_rig_config(rig, overrides)
-    except ConfigError as exc:
-        fail(str(exc))
-    from bendlab.campaign import OperatorAbort, run_campaign
-    from rig.session import RigConnectError
 
-    console = Console(stderr=True)
-    reporter = RichReporter(console)
-    stop = threading.Event()
+def say_on_failure(console, policy: str, why: str) -> None:
+    """The policy as one line of the run's log on the console (stderr) and in the logging records."""
+    import logging
 
-    def on_sigint(signum, frame):
-        if stop.is_set():
-            raise KeyboardInterrupt
-        stop.set()
-        console.print("[yellow]stopping: aborting the test in flight (Ctrl-C again to quit at once)[/yellow]")
+    console.print(f"on failure: {policy} ({why})", highlight=False)
+    logging.getLogger("bendlab.campaign").info("on failure: %s (%s)", policy, why)
+
+
+def operator_prompts(reporter: RichReporter):
+    """The ``ask`` and ``insert`` callbacks of :func:`bendlab.campaign.run_campaign` at a terminal: prompts on
+    stderr, around ``reporter``'s progress bar; an unanswered prompt raises ``OperatorAbort``."""
+    from bendlab.campaign import OperatorAbort
 
     def prompt(text, **kwargs):
         # typer turns end of input (stdin at EOF, not a terminal) and Ctrl-C at the prompt into Abort; an
@@ -174,6 +144,66 @@ def run_cmd(
                f"{sample.length_mm:g} mm long) and press Enter", default="", show_default=False)
         reporter.progress.start()
 
+    return ask, insert
+
+
+@campaign_app.command("run")
+def run_cmd(
+    plan_csv: Path = typer.Argument(..., help="Plan CSV (from `bendlab campaign plan`, maybe edited)."),
+    rig: Path = typer.Option(..., "--rig", help="Rig config (TOML), for example configs/rig-sim.toml."),
+    out: Path = typer.Option(..., "--out", help="Campaign file (.h5); an existing one is resumed."),
+    overrides: List[str] = typer.Option([], "--set", help="Override a rig config key: KEY=VALUE (repeatable)."),
+    on_failure: Optional[str] = typer.Option(None, "--on-failure", help="After a failed test: retry, skip or ask "
+                                             "(default: ask at a terminal, else retry)."),
+    max_attempts: int = typer.Option(3, "--max-attempts", help="Tests per sample before it is left failed."),
+    operator: str = typer.Option("", "--operator", help="Who runs the campaign (default: the login name)."),
+    printer: str = typer.Option("", "--printer", help="Printer the tubes came from."),
+    min_bore_mm: float = typer.Option(0.0, "--min-bore", help="Refuse plan rows with a bore under this, mm."),
+    slope_check: bool = typer.Option(True, "--slope-check/--no-slope-check",
+                                     help="Fail a test whose photo slope disagrees with the vise deflection."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+):
+    """Run (or resume) a campaign: each planned tube is bend-tested, photographed, measured and stored.
+
+    Ctrl-C once: the test in flight is aborted (the vise retracts), stored as interrupted, and the run ends;
+    run the same command again to resume.  Ctrl-C twice: stop at once (the test in flight is lost and redone).
+    """
+    import getpass
+
+    from rich.console import Console
+
+    from confkit import ConfigError
+    from dataset import CampaignError, CsvError, read_plan_csv
+
+    on_failure, on_failure_why = on_failure_policy(on_failure)
+    if max_attempts < 1:
+        fail("--max-attempts must be >= 1")
+    _check_campaign_out(out)
+    try:
+        plan = read_plan_csv(plan_csv, min_bore_mm=min_bore_mm)
+    except CsvError as exc:
+        fail(str(exc))
+    from rig.config import load_rig_config
+
+    try:
+        config = load_rig_config(rig, overrides)
+    except ConfigError as exc:
+        fail(str(exc))
+    from bendlab.campaign import run_campaign
+    from rig.session import RigConnectError
+
+    console = Console(stderr=True)
+    say_on_failure(console, on_failure, on_failure_why)
+    reporter = RichReporter(console)
+    stop = threading.Event()
+
+    def on_sigint(signum, frame):
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+        console.print("[yellow]stopping: aborting the test in flight (Ctrl-C again to quit at once)[/yellow]")
+
+    ask, insert = operator_prompts(reporter)
     # the bench page (/bench of `bendlab serve --data`): a live view beside the campaign, and pause / resume /
     # abort from it (abort sets `stop`, as Ctrl-C does); see bendlab.live
     from bendlab.live import TeeReporter, live_run_context, unless_stopped
@@ -202,7 +232,7 @@ def run_cmd(
         close_live(summary)
     reporter.close()
     if as_json:
-        print_json(summary.to_json_dict())
+        print_json({**summary.to_json_dict(), "on_failure": on_failure, "on_failure_reason": on_failure_why})
     else:
         typer.echo(f"{out}: {'aborted by the operator; ' if summary.aborted_by_operator else ''}"
                    f"{summary.n_ok} of {summary.n_planned} samples ok, {summary.n_skipped} left failed, "

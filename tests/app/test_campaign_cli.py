@@ -74,8 +74,10 @@ def test_missing_campaign_is_bad_input(tmp_path):
 def test_run_refuses_what_it_cannot_do(tmp_path):
     plan = tmp_path / "plan.csv"
     _run("campaign", "plan", "--material", "tpu-a", "--out", plan)
-    r = _run("campaign", "run", plan, "--rig", "configs/rig-sim.toml", "--out", tmp_path / "c.h5")
+    r = _run("campaign", "run", plan, "--rig", "configs/rig-sim.toml", "--out", tmp_path / "c.h5",
+             "--on-failure", "ask")
     assert r.exit_code == 2 and "needs a terminal" in r.output  # the runner has no tty: ask is impossible
+    assert not (tmp_path / "c.h5").exists()
     r = _run("campaign", "run", plan, "--rig", tmp_path / "none.toml", "--out", tmp_path / "c.h5",
              "--on-failure", "skip")
     assert r.exit_code == 2 and "none.toml" in r.output
@@ -86,6 +88,20 @@ def test_run_refuses_what_it_cannot_do(tmp_path):
     r = _run("campaign", "run", plan, "--rig", "configs/rig-sim.toml", "--out", tmp_path / "c.h5",
              "--on-failure", "skip")
     assert r.exit_code == 2 and "line 4, column 'thickness_mm'" in r.output
+
+
+def test_run_without_a_terminal_retries_and_says_so(tmp_path):
+    """No --on-failure and no terminal (the runner's stdin is not one): the campaign runs with retry, and the
+    log line and the JSON summary say which policy and why."""
+    plan = tmp_path / "plan.csv"
+    assert _run("campaign", "plan", "--material", "m", "--out", plan, "--grid", "1x1", "--random", 0).exit_code == 0
+    r = _run("campaign", "run", plan, "--rig", "configs/rig-sim.toml", "--out", tmp_path / "c.h5", "--json",
+             "--set", "sim.time_scale=20", "--set", "camera.kind=sim")
+    assert r.exit_code == 0, r.output
+    assert "on failure: retry (the default when stdin is not a terminal)" in r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["on_failure"] == "retry" and summary["on_failure_reason"].startswith("the default")
+    assert summary["n_ok"] == 1
 
 
 def test_serve_refuses_an_exposed_bind_without_a_token(tmp_path):
