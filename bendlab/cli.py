@@ -20,7 +20,7 @@ app = typer.Typer(
 )
 
 #: Command modules, in the order their commands appear in --help.
-COMMAND_MODULES = ["rig", "vision", "dataset", "learn", "calibrate", "geometry", "closed_loop"]
+COMMAND_MODULES = ["rig", "vision", "dataset", "learn", "calibrate", "report", "geometry", "closed_loop"]
 
 
 def _version(value: bool):

@@ -86,12 +86,19 @@ def calibrate_cmd(
         console.print(text, highlight=False)
 
     ask, insert = operator_prompts(reporter)
+    # the bench page (/bench of `bendlab serve --data <out>`): the campaign stage live, and pause / resume /
+    # abort from it (abort sets `stop`, as Ctrl-C does), the same wiring as `campaign run`
+    from bendlab.live import TeeReporter, live_run_context, unless_stopped
+
+    live, close_live = live_run_context(Path(out) / "campaign.h5", stop, rig_config=config,
+                                        max_attempts=max_attempts,
+                                        notice=lambda text: console.print(f"[yellow]{text}[/yellow]"))
     previous = signal.signal(signal.SIGINT, on_sigint)
     try:
         result = calibrate(material, rig_config=config, out=out, plan=plan, seed=seed, grid=(n_d, n_t),
                            n_random=n_random, on_failure=on_failure, max_attempts=max_attempts, stop=stop,
-                           reporter=reporter, progress=progress, ask=ask,
-                           insert=None if config.sim is not None else insert,
+                           reporter=TeeReporter(reporter, live), progress=progress, ask=ask,
+                           insert=None if config.sim is not None else unless_stopped(insert, stop),
                            operator=operator or getpass.getuser(), printer=printer)
     except KeyboardInterrupt:
         reporter.close()
@@ -107,6 +114,7 @@ def calibrate_cmd(
         fail(str(exc), EXIT_BAD_INPUT)
     finally:
         signal.signal(signal.SIGINT, previous)
+        close_live()
     reporter.close()
     result = {**result, "on_failure": on_failure, "on_failure_reason": on_failure_why}
     status, summary = result["status"], result["summary"]

@@ -85,6 +85,9 @@ def test_calibrate_killed_resumed_skipped_and_a_changed_plan_refused(tmp_path):
     assert html.startswith("<!DOCTYPE html>") and "tpu-b" in html
     record = json.loads((out / "calibration.json").read_text())
     assert record["status"] == "done" and record["versions"]["bendlab"].startswith("bendlab ")
+    # the bench page's live file of the campaign stage (the resumed run's): started, traces, the end
+    kinds = [json.loads(line)["type"] for line in (out / "campaign.live.jsonl").read_text().splitlines()]
+    assert kinds[0] == "started" and "points" in kinds and kinds[-1] == "ended", kinds[:3] + kinds[-3:]
     assert all(record["stages"][s]["status"] == "done" for s in STAGES)
 
     # a third run, in-process: every stage skipped, nothing written but the record

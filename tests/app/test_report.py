@@ -18,13 +18,11 @@ import cv2
 import numpy as np
 import pandas as pd
 import pytest
-import typer
 from typer.testing import CliRunner
 
 import dataset
 import design.models
 from bendlab.cli import app as bendlab_app
-from bendlab.commands import report as report_command
 from bendlab.report import ReportError, report_numbers, write_report
 from design.models.base import elastica_metric_per_mm
 from design.models.validation import TABLE_COLUMNS
@@ -291,14 +289,8 @@ def test_model_curves_drawn_only_with_a_model(reports):
 
 @pytest.fixture(scope="module")
 def cli():
-    app = typer.Typer()
-
-    @app.callback()
-    def _main():
-        pass
-
-    report_command.register(app)
-    return app
+    """The `bendlab` command itself, `report` registered among its sub-commands."""
+    return bendlab_app
 
 
 def test_cli_writes_the_report_and_exits_1_for_damaged_files(cli, campaign, tmp_path):
