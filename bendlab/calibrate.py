@@ -74,11 +74,10 @@ class Trained:
 
 
 def sha256_file(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    """sha256 (hex) of a file's bytes, read in blocks (the same hash a model file's provenance holds)."""
+    from design.models.campaign import file_sha256
+
+    return file_sha256(path)
 
 
 def sha256_text(text: str) -> str:

@@ -7,14 +7,12 @@ the rest); 2 bad input (config, plan, folder); 3 a device did not answer.
 
 from __future__ import annotations
 
-import signal
-import threading
 from pathlib import Path
 from typing import List, Optional
 
 import typer
 
-from bendlab.commands.common import EXIT_BAD_INPUT, EXIT_DEVICE, EXIT_FAILED, fail, print_json
+from bendlab.commands.common import EXIT_FAILED, fail, print_json
 
 
 def calibrate_cmd(
@@ -43,13 +41,10 @@ def calibrate_cmd(
     """
     import getpass
 
-    from rich.console import Console
 
     from bendlab.calibrate import CalibrationError, calibrate
-    from bendlab.commands.dataset import on_failure_policy, operator_prompts, say_on_failure
-    from bendlab.console import RichReporter
+    from bendlab.commands.dataset import on_failure_policy
     from confkit import ConfigError
-    from dataset import CampaignError
 
     try:
         n_d, n_t = (int(x) for x in grid.lower().split("x"))
@@ -68,54 +63,15 @@ def calibrate_cmd(
         config = load_rig_config(rig, overrides)
     except ConfigError as exc:
         fail(str(exc))
-    from rig.session import RigConnectError
+    from bendlab.commands.runs import run_controls
 
-    console = Console(stderr=True)
-    say_on_failure(console, on_failure, on_failure_why)
-    reporter = RichReporter(console)
-    stop = threading.Event()
-
-    def on_sigint(signum, frame):
-        if stop.is_set():
-            raise KeyboardInterrupt
-        stop.set()
-        console.print("[yellow]stopping: the test in flight is aborted, or the stage running ends first "
-                      "(Ctrl-C again to quit at once)[/yellow]")
-
-    def progress(text: str) -> None:
-        console.print(text, highlight=False)
-
-    ask, insert = operator_prompts(reporter)
-    # the bench page (/bench of `bendlab serve --data <out>`): the campaign stage live, and pause / resume /
-    # abort from it (abort sets `stop`, as Ctrl-C does), the same wiring as `campaign run`
-    from bendlab.live import TeeReporter, live_run_context, unless_stopped
-
-    live, close_live = live_run_context(Path(out) / "campaign.h5", stop, rig_config=config,
-                                        max_attempts=max_attempts,
-                                        notice=lambda text: console.print(f"[yellow]{text}[/yellow]"))
-    previous = signal.signal(signal.SIGINT, on_sigint)
-    try:
+    with run_controls(Path(out) / "campaign.h5", config, on_failure=on_failure, on_failure_why=on_failure_why,
+                      max_attempts=max_attempts, errors=(CalibrationError,),
+                      stop_note="stopping: the test in flight is aborted, or the stage running ends first") as run:
         result = calibrate(material, rig_config=config, out=out, plan=plan, seed=seed, grid=(n_d, n_t),
-                           n_random=n_random, on_failure=on_failure, max_attempts=max_attempts, stop=stop,
-                           reporter=TeeReporter(reporter, live), progress=progress, ask=ask,
-                           insert=None if config.sim is not None else unless_stopped(insert, stop),
-                           operator=operator or getpass.getuser(), printer=printer)
-    except KeyboardInterrupt:
-        reporter.close()
-        fail(f"stopped at once; run the same command to resume {out}", EXIT_FAILED)
-    except CalibrationError as exc:
-        reporter.close()
-        fail(str(exc), EXIT_BAD_INPUT)
-    except RigConnectError as exc:  # a ConfigError too, so first
-        reporter.close()
-        fail(str(exc), EXIT_DEVICE)
-    except (CampaignError, ConfigError) as exc:
-        reporter.close()
-        fail(str(exc), EXIT_BAD_INPUT)
-    finally:
-        signal.signal(signal.SIGINT, previous)
-        close_live()
-    reporter.close()
+                           n_random=n_random, on_failure=on_failure, max_attempts=max_attempts, stop=run.stop,
+                           reporter=run.reporter, progress=lambda text: run.console.print(text, highlight=False),
+                           ask=run.ask, insert=run.insert, operator=operator or getpass.getuser(), printer=printer)
     result = {**result, "on_failure": on_failure, "on_failure_reason": on_failure_why}
     status, summary = result["status"], result["summary"]
     if as_json:

@@ -7,15 +7,13 @@ left samples without an ok test); 2 bad input; 3 a device did not answer.
 from __future__ import annotations
 
 import math
-import signal
 import sys
-import threading
 from pathlib import Path
 from typing import List, Optional
 
 import typer
 
-from bendlab.commands.common import EXIT_BAD_INPUT, EXIT_DEVICE, EXIT_FAILED, fail, print_json
+from bendlab.commands.common import EXIT_FAILED, fail, print_json
 from bendlab.console import RichReporter
 
 
@@ -170,10 +168,9 @@ def run_cmd(
     """
     import getpass
 
-    from rich.console import Console
 
     from confkit import ConfigError
-    from dataset import CampaignError, CsvError, read_plan_csv
+    from dataset import CsvError, read_plan_csv
 
     on_failure, on_failure_why = on_failure_policy(on_failure)
     if max_attempts < 1:
@@ -190,47 +187,14 @@ def run_cmd(
     except ConfigError as exc:
         fail(str(exc))
     from bendlab.campaign import run_campaign
-    from rig.session import RigConnectError
+    from bendlab.commands.runs import run_controls
 
-    console = Console(stderr=True)
-    say_on_failure(console, on_failure, on_failure_why)
-    reporter = RichReporter(console)
-    stop = threading.Event()
-
-    def on_sigint(signum, frame):
-        if stop.is_set():
-            raise KeyboardInterrupt
-        stop.set()
-        console.print("[yellow]stopping: aborting the test in flight (Ctrl-C again to quit at once)[/yellow]")
-
-    ask, insert = operator_prompts(reporter)
-    # the bench page (/bench of `bendlab serve --data`): a live view beside the campaign, and pause / resume /
-    # abort from it (abort sets `stop`, as Ctrl-C does); see bendlab.live
-    from bendlab.live import TeeReporter, live_run_context, unless_stopped
-
-    live, close_live = live_run_context(out, stop, rig_config=config, max_attempts=max_attempts,
-                                        notice=lambda text: console.print(f"[yellow]{text}[/yellow]"))
-    summary = None
-    previous = signal.signal(signal.SIGINT, on_sigint)
-    try:
-        summary = run_campaign(plan, rig_config=config, out=out, on_failure=on_failure, max_attempts=max_attempts,
-                               operator=operator or getpass.getuser(), printer=printer, stop=stop,
-                               reporter=TeeReporter(reporter, live), ask=ask,
-                               insert=None if config.sim is not None else unless_stopped(insert, stop),
-                               slope_check=slope_check)
-    except KeyboardInterrupt:
-        reporter.close()
-        fail(f"stopped at once; run the same command to resume {out}", EXIT_FAILED)
-    except RigConnectError as exc:  # a ConfigError too, so first
-        reporter.close()
-        fail(str(exc), EXIT_DEVICE)
-    except (CampaignError, ConfigError) as exc:
-        reporter.close()
-        fail(str(exc), EXIT_BAD_INPUT)
-    finally:
-        signal.signal(signal.SIGINT, previous)
-        close_live(summary)
-    reporter.close()
+    with run_controls(out, config, on_failure=on_failure, on_failure_why=on_failure_why, max_attempts=max_attempts,
+                      stop_note="stopping: aborting the test in flight") as run:
+        run.summary = summary = run_campaign(
+            plan, rig_config=config, out=out, on_failure=on_failure, max_attempts=max_attempts,
+            operator=operator or getpass.getuser(), printer=printer, stop=run.stop, reporter=run.reporter,
+            ask=run.ask, insert=run.insert, slope_check=slope_check)
     if as_json:
         print_json({**summary.to_json_dict(), "on_failure": on_failure, "on_failure_reason": on_failure_why})
     else:
