@@ -43,7 +43,7 @@ def calibrate_cmd(
 
 
     from bendlab.calibrate import CalibrationError, calibrate
-    from bendlab.commands.dataset import on_failure_policy
+    from bendlab.commands.runs import on_failure_policy
     from confkit import ConfigError
 
     try:

@@ -7,14 +7,13 @@ left samples without an ok test); 2 bad input; 3 a device did not answer.
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 from typing import List, Optional
 
 import typer
 
 from bendlab.commands.common import EXIT_FAILED, fail, print_json
-from bendlab.console import RichReporter
+from bendlab.commands.runs import on_failure_policy
 
 
 campaign_app = typer.Typer(help="Plan and run calibration campaigns (bend tests of a set of tubes).",
@@ -92,57 +91,6 @@ def _check_campaign_out(out: Path) -> None:
         parent = parent.parent
     if not parent.is_dir():
         fail(f"--out {out}: {parent} is a file, not a folder")
-
-
-def on_failure_policy(given: str | None) -> tuple[str, str]:
-    """The ``--on-failure`` policy to use and why: as given (``ask`` refused without a terminal), else ``ask``
-    at a terminal and ``retry`` when stdin is not one (a script, a service, CI: nobody to ask)."""
-    if given is None:
-        if sys.stdin.isatty():
-            return "ask", "the default at a terminal"
-        return "retry", "the default when stdin is not a terminal"
-    if given not in ("retry", "skip", "ask"):
-        fail(f"--on-failure {given!r}: use retry, skip or ask")
-    if given == "ask" and not sys.stdin.isatty():
-        fail("--on-failure ask needs a terminal; pass --on-failure retry or --on-failure skip")
-    return given, "given"
-
-
-def say_on_failure(console, policy: str, why: str) -> None:
-    """The policy as one line of the run's log on the console (stderr) and in the logging records."""
-    import logging
-
-    console.print(f"on failure: {policy} ({why})", highlight=False)
-    logging.getLogger("bendlab.campaign").info("on failure: %s (%s)", policy, why)
-
-
-def operator_prompts(reporter: RichReporter):
-    """The ``ask`` and ``insert`` callbacks of :func:`bendlab.campaign.run_campaign` at a terminal: prompts on
-    stderr, around ``reporter``'s progress bar; an unanswered prompt raises ``OperatorAbort``."""
-    from bendlab.campaign import OperatorAbort
-
-    def prompt(text, **kwargs):
-        # typer turns end of input (stdin at EOF, not a terminal) and Ctrl-C at the prompt into Abort; an
-        # unanswered prompt must stop the campaign as the operator's, not be stored as a failed test
-        try:  # on stderr, with the progress bar: stdout is the summary (JSON with --json)
-            return typer.prompt(text, err=True, **kwargs)
-        except (typer.Abort, EOFError, KeyboardInterrupt):
-            raise OperatorAbort("the operator prompt got no answer (stdin is not a terminal / end of input): "
-                                "run the campaign at a terminal, or give it one line on stdin per prompt") from None
-
-    def ask(sample, entry):
-        reporter.progress.stop()
-        answer = prompt(f"{entry.test_id} {entry.status}: {entry.reason}\nretry, skip or stop?", default="retry")
-        reporter.progress.start()
-        return answer if answer in ("retry", "skip", "stop") else "stop"
-
-    def insert(sample):
-        reporter.progress.stop()
-        prompt(f"insert {sample.sample_id} (D {sample.diameter_mm:g} mm, t {sample.thickness_mm:g} mm, "
-               f"{sample.length_mm:g} mm long) and press Enter", default="", show_default=False)
-        reporter.progress.start()
-
-    return ask, insert
 
 
 @campaign_app.command("run")
