@@ -49,3 +49,29 @@ class RichReporter:
 
     def close(self) -> None:
         self.progress.stop()
+
+
+class dataset_warnings_collected:
+    """Collect the dataset layer's logged warnings (a damaged file left out, ``campaign.json`` read from the
+    index's copy) as text, for a command or report to say once in its own words, instead of letting them
+    reach the console as log records."""
+
+    def __enter__(self) -> list[str]:
+        import logging
+
+        self.notes: list[str] = []
+        notes = self.notes
+
+        class _Collect(logging.Handler):
+            def emit(self, record):
+                notes.append(record.getMessage())
+
+        self.handler = _Collect(logging.WARNING)
+        self.logger = logging.getLogger("dataset")
+        self.logger.addHandler(self.handler)
+        self.propagate, self.logger.propagate = self.logger.propagate, False
+        return notes
+
+    def __exit__(self, *exc) -> None:
+        self.logger.removeHandler(self.handler)
+        self.logger.propagate = self.propagate

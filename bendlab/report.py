@@ -58,6 +58,8 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
+from bendlab.console import dataset_warnings_collected
+
 __all__ = ["REPORT_NAME", "ReportError", "report_numbers", "write_report", "write_report_with_numbers"]
 
 log = logging.getLogger(__name__)
@@ -133,36 +135,13 @@ class _Inputs:
     loaded: list = field(default_factory=list)  # list of _Loaded, once the tests are read with their arrays
 
 
-class _collect_dataset_warnings:
-    """The dataset layer's logged warnings (a damaged file left out, campaign.json read from the index's copy)
-    as text for the report, instead of log records on the console."""
-
-    def __enter__(self) -> list[str]:
-        self.notes: list[str] = []
-        notes = self.notes
-
-        class _Collect(logging.Handler):
-            def emit(self, record):
-                notes.append(record.getMessage())
-
-        self.handler = _Collect(logging.WARNING)
-        self.logger = logging.getLogger("dataset")
-        self.logger.addHandler(self.handler)
-        self.propagate, self.logger.propagate = self.logger.propagate, False
-        return notes
-
-    def __exit__(self, *exc) -> None:
-        self.logger.removeHandler(self.handler)
-        self.logger.propagate = self.propagate
-
-
 def _read_campaign(campaign_path) -> _Inputs:
     import dataset
     from dataset.integrity import file_sha256
     from dataset.store import choose_sample_entries
 
     path = Path(campaign_path)
-    with _collect_dataset_warnings() as notes:
+    with dataset_warnings_collected() as notes:
         meta = dataset.load_metadata(path)
         table = dataset.load(path)
         scan = dataset.scan_report(path)

@@ -14,6 +14,7 @@ import typer
 
 from bendlab.commands.common import EXIT_FAILED, fail, print_json
 from bendlab.commands.runs import on_failure_policy
+from bendlab.console import dataset_warnings_collected
 
 
 campaign_app = typer.Typer(help="Plan and run calibration campaigns (bend tests of a set of tubes).",
@@ -157,31 +158,6 @@ def run_cmd(
         raise typer.Exit(EXIT_FAILED)
 
 
-class _warnings_collected:
-    """Collect the dataset layer's logged warnings (a damaged ``campaign.json`` read from the index's copy)
-    as text, instead of letting them reach the console as log records."""
-
-    def __enter__(self) -> list[str]:
-        import logging
-
-        self.notes: list[str] = []
-        notes = self.notes
-
-        class _Collect(logging.Handler):
-            def emit(self, record):
-                notes.append(record.getMessage())
-
-        self.handler = _Collect(logging.WARNING)
-        self.logger = logging.getLogger("dataset")
-        self.logger.addHandler(self.handler)
-        self.propagate, self.logger.propagate = self.logger.propagate, False
-        return notes
-
-    def __exit__(self, *exc) -> None:
-        self.logger.removeHandler(self.handler)
-        self.logger.propagate = self.propagate
-
-
 def _open_error(exc: Exception, path: Path):
     # campaign errors name the path already
     fail(str(exc) if str(path) in str(exc) else f"{path}: {exc}")
@@ -193,7 +169,7 @@ def show_cmd(path: Path = typer.Argument(..., help="Campaign file (.h5)."),
     """Summary table of a campaign's samples."""
     import dataset
 
-    with _warnings_collected() as notes:
+    with dataset_warnings_collected() as notes:
         try:
             meta, table = dataset.load_metadata(path), dataset.load(path)
             damaged = dataset.damaged_files(path)
@@ -250,7 +226,7 @@ def check_cmd(path: Path = typer.Argument(..., help="Campaign file (.h5)."),
 
     repaired = None
     if repair:
-        with _warnings_collected():  # what repair did is printed below, once
+        with dataset_warnings_collected():  # what repair did is printed below, once
             try:
                 repaired = dataset.repair(path)
             except (dataset.CampaignError, OSError) as exc:
