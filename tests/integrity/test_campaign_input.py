@@ -19,7 +19,6 @@ from typer.testing import CliRunner
 
 import dataset
 from bendlab.cli import app
-from rig.sim.servers import free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs"
@@ -61,27 +60,10 @@ def real_rig(tmp_path_factory):
     rig's session runs on the wall clock; the camera is a file camera returning a photo of a 13.2 x 3.1 mm
     tube, so the tests of those tubes end ok.
     """
-    port = free_tcp_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-c", "from bendlab.cli import main; main()", "sim", "--rig", str(CONFIGS / "rig-sim.toml"),
-         "--json", "--duration", "600", "--set", f"vise.link.port={port}", "--set", f"force.link.port={port}",
-         "--set", "sim.time_scale=1.0", "--set", "sim.material.relaxed_modulus_mpa=15.0"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        lines = [json.loads(proc.stdout.readline()) for _ in range(2)]
-        assert {d["device"] for d in lines} == {"vise", "force"}, lines
-        text = (CONFIGS / "rig-sim.toml").read_text()
-        text = text[: text.index("\n[sim]\n")]  # no [sim]: a real rig, as far as bendlab knows
-        text = text.replace("port = 0 ", f"port = {port} ").replace("port = 0\n", f"port = {port}\n")
-        text = text.replace('profile = "profiles/', f'profile = "{CONFIGS}/profiles/')
-        text += f'\n[camera]\nkind = "file"\npath = "{PHOTO}"\nmm_per_px = 0.1022\n'
-        assert text.count(f"port = {port}") == 2
-        path = tmp_path_factory.mktemp("rig") / "rig-real.toml"
-        path.write_text(text)
+    from tests.sim_process import sim_process_rig
+
+    with sim_process_rig(tmp_path_factory.mktemp("rig")) as path:
         yield path
-    finally:
-        proc.terminate()
-        proc.wait(timeout=10)
 
 
 def _plan(tmp_path, n=2) -> Path:
