@@ -13,6 +13,8 @@ from typing import List, Optional
 import typer
 
 from bendlab.commands.common import EXIT_FAILED, fail, print_json
+from bendlab.commands.runs import (MAX_ATTEMPTS_OPTION, ON_FAILURE_OPTION, OPERATOR_OPTION, OVERRIDES_OPTION,
+                                   PRINTER_OPTION)
 
 
 def calibrate_cmd(
@@ -25,12 +27,11 @@ def calibrate_cmd(
     seed: int = typer.Option(1, "--seed", help="Seed of the plan's random tubes and of the training."),
     grid: str = typer.Option("5x5", "--grid", help="Grid part of the plan: N_DxN_t."),
     n_random: int = typer.Option(20, "--random", help="Number of random tubes in the plan."),
-    overrides: List[str] = typer.Option([], "--set", help="Override a rig config key: KEY=VALUE (repeatable)."),
-    on_failure: Optional[str] = typer.Option(None, "--on-failure", help="After a failed test: retry, skip or ask "
-                                             "(default: ask at a terminal, else retry)."),
-    max_attempts: int = typer.Option(3, "--max-attempts", help="Tests per sample before it is left failed."),
-    operator: str = typer.Option("", "--operator", help="Who runs the campaign (default: the login name)."),
-    printer: str = typer.Option("", "--printer", help="Printer the tubes came from."),
+    overrides: List[str] = OVERRIDES_OPTION,
+    on_failure: Optional[str] = ON_FAILURE_OPTION,
+    max_attempts: int = MAX_ATTEMPTS_OPTION,
+    operator: str = OPERATOR_OPTION,
+    printer: str = PRINTER_OPTION,
     as_json: bool = typer.Option(False, "--json", help="Print calibration.json's content as JSON."),
 ):
     """Calibrate a material in one command: plan, campaign, check, train (auto), compare the methods, report.

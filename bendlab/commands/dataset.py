@@ -13,7 +13,8 @@ from typing import List, Optional
 import typer
 
 from bendlab.commands.common import EXIT_FAILED, fail, print_json
-from bendlab.commands.runs import on_failure_policy
+from bendlab.commands.runs import (MAX_ATTEMPTS_OPTION, ON_FAILURE_OPTION, OPERATOR_OPTION, OVERRIDES_OPTION,
+                                   PRINTER_OPTION, on_failure_policy)
 from bendlab.console import dataset_warnings_collected
 
 
@@ -99,12 +100,11 @@ def run_cmd(
     plan_csv: Path = typer.Argument(..., help="Plan CSV (from `bendlab campaign plan`, maybe edited)."),
     rig: Path = typer.Option(..., "--rig", help="Rig config (TOML), for example configs/rig-sim.toml."),
     out: Path = typer.Option(..., "--out", help="Campaign file (.h5); an existing one is resumed."),
-    overrides: List[str] = typer.Option([], "--set", help="Override a rig config key: KEY=VALUE (repeatable)."),
-    on_failure: Optional[str] = typer.Option(None, "--on-failure", help="After a failed test: retry, skip or ask "
-                                             "(default: ask at a terminal, else retry)."),
-    max_attempts: int = typer.Option(3, "--max-attempts", help="Tests per sample before it is left failed."),
-    operator: str = typer.Option("", "--operator", help="Who runs the campaign (default: the login name)."),
-    printer: str = typer.Option("", "--printer", help="Printer the tubes came from."),
+    overrides: List[str] = OVERRIDES_OPTION,
+    on_failure: Optional[str] = ON_FAILURE_OPTION,
+    max_attempts: int = MAX_ATTEMPTS_OPTION,
+    operator: str = OPERATOR_OPTION,
+    printer: str = PRINTER_OPTION,
     min_bore_mm: float = typer.Option(0.0, "--min-bore", help="Refuse plan rows with a bore under this, mm."),
     slope_check: bool = typer.Option(True, "--slope-check/--no-slope-check",
                                      help="Fail a test whose photo slope disagrees with the vise deflection."),

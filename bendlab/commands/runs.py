@@ -15,6 +15,14 @@ import typer
 from bendlab.commands.common import EXIT_BAD_INPUT, EXIT_DEVICE, EXIT_FAILED, fail
 from bendlab.console import RichReporter
 
+# the options of a run on the rig, the same for `campaign run` and `calibrate`
+OVERRIDES_OPTION = typer.Option([], "--set", help="Override a rig config key: KEY=VALUE (repeatable).")
+ON_FAILURE_OPTION = typer.Option(None, "--on-failure", help="After a failed test: retry, skip or ask "
+                                 "(default: ask at a terminal, else retry).")
+MAX_ATTEMPTS_OPTION = typer.Option(3, "--max-attempts", help="Tests per sample before it is left failed.")
+OPERATOR_OPTION = typer.Option("", "--operator", help="Who runs the campaign (default: the login name).")
+PRINTER_OPTION = typer.Option("", "--printer", help="Printer the tubes came from.")
+
 
 def on_failure_policy(given: str | None) -> tuple[str, str]:
     """The ``--on-failure`` policy to use and why: as given (``ask`` refused without a terminal), else ``ask``
