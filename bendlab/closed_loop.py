@@ -78,16 +78,34 @@ def write_tube_design(design, model, *, model_ref: dict, out, grid: int = 256, p
     dict
         The design document as written to design.json.
     """
+    mesh, report = hollow_design(design, grid=grid, progress=progress)
+    return write_tube_files(design, model, model_ref=model_ref, out=out, mesh=mesh, hollowing=report)
+
+
+def write_tube_files(design, model, *, model_ref: dict, out, mesh, hollowing: dict) -> dict:
+    """Write design.json, tube.stl and thickness.png of a design already hollowed (``hollow_design``).
+
+    The writing half of :func:`write_tube_design`, for a batch whose hollowing ran elsewhere; the files are
+    the same.  Each file is written beside its final name and renamed, so none is ever half-written.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    mesh, report = hollow_design(design, grid=grid, progress=progress)
-    mesh.export(out / "tube.stl")
+    _atomic(out / "tube.stl", lambda tmp: mesh.export(str(tmp), file_type="stl"))
     doc = design.to_json_dict()
     doc["model"] = dict(model_ref) | {"method": getattr(model, "method", "?")}
-    doc["mesh"] = {"path": "tube.stl", "hollowing": report}
-    (out / "design.json").write_text(json.dumps(doc, indent=1, default=float))
-    plot_tube_design(design, out / "thickness.png")
+    doc["mesh"] = {"path": "tube.stl", "hollowing": hollowing}
+    _atomic(out / "design.json", lambda tmp: tmp.write_text(json.dumps(doc, indent=1, default=float)))
+    _atomic(out / "thickness.png", lambda tmp: plot_tube_design(design, tmp))
     return doc
+
+
+def _atomic(path: Path, write) -> None:
+    tmp = path.with_name(f".{path.name}.part")
+    try:
+        write(tmp)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def plot_tube_design(des, path) -> None:
@@ -112,7 +130,7 @@ def plot_tube_design(des, path) -> None:
     a2.legend()
     a2.set_title(f"{des.method}: predicted max deviation {des.predicted_max_deviation_pct:.2f} %")
     fig.tight_layout()
-    fig.savefig(path)
+    fig.savefig(path, format="png")
     plt.close(fig)
 
 
@@ -196,8 +214,17 @@ def measure_file(photo, *, calibration=None, mm_per_px=None, clamp: str = "left"
         cal = load_calibration(calibration)
     image = vision.read_image(photo)
     empty = vision.read_image(background) if background is not None else None
+    return measure_image(image, calibration=cal, mm_per_px=mm_per_px, clamp=clamp, background=empty,
+                         diameter_mm=diameter_mm)
+
+
+def measure_image(image, *, calibration=None, mm_per_px=None, clamp: str = "left", background=None,
+                  diameter_mm: float | None = None):
+    """:func:`measure_file` on pixels already read (``calibration`` a loaded one, ``background`` pixels)."""
+    import vision
+
     # the design's diameter picks the part among tube-like bands; a part of another diameter is for the
     # verification to report (a different tube), not for the measurement to refuse
-    return vision.measure_photo(image, mm_per_px=mm_per_px, calibration=cal, clamp=clamp, background=empty,
-                                diameter_mm=None if diameter_mm is None else float(diameter_mm),
+    return vision.measure_photo(image, mm_per_px=mm_per_px, calibration=calibration, clamp=clamp,
+                                background=background, diameter_mm=None if diameter_mm is None else float(diameter_mm),
                                 diameter_tolerance=None)

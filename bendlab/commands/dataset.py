@@ -294,7 +294,10 @@ def serve_cmd(data: Optional[Path] = typer.Option(None, "--data", help="Folder o
               host: str = typer.Option("127.0.0.1", "--host", help="Address to bind; not loopback needs a token."),
               port: int = typer.Option(8000, "--port"),
               token: Optional[str] = typer.Option(None, "--token", envvar="BENDLAB_TOKEN",
-                                                  help="Required on every request (Authorization: Bearer ...).")):
+                                                  help="Required on every request (Authorization: Bearer ...)."),
+              executor: str = typer.Option("local", "--executor", envvar="BENDLAB_EXECUTOR",
+                                           help="Where the studio's hollowing runs: local, or a Dask cluster "
+                                                "dask://HOST:8786 (docs/scale.md).")):
     """Serve campaigns read-only over HTTP (OpenAPI at /docs) and/or the design studio (/studio)."""
     import uvicorn
 
@@ -306,7 +309,7 @@ def serve_cmd(data: Optional[Path] = typer.Option(None, "--data", help="Folder o
         app = build_app(ServiceSettings(data_dir=None if data is None else str(data),
                                         workspace_dir=None if workspace is None else str(workspace),
                                         models_dir=None if models is None else str(models),
-                                        host=host, port=port, token=token))
+                                        host=host, port=port, token=token, executor=executor))
     except ValueError as exc:
         fail(str(exc))
     if workspace is not None:

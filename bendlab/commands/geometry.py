@@ -10,7 +10,8 @@ from typing import Optional
 
 import typer
 
-from bendlab.commands.common import EXIT_FAILED, fail, print_json
+from bendlab.commands.batching import EXECUTOR, EXECUTOR_CONFIG, finish_batch, run_jobs, seam_for
+from bendlab.commands.common import EXIT_BAD_INPUT, EXIT_FAILED, fail, print_json
 
 log = logging.getLogger(__name__)
 
@@ -163,62 +164,213 @@ def thickness_field(
                    f"(update {1e3 * timings['update']:.0f} ms)")
 
 
+def _thickness_of(spec: str, m):
+    """A wall from ``--thickness``: a number (mm) or a field PLY of the same mesh and scale; ValueError why not."""
+    import numpy as np
+
+    from design.field import read_field_ply
+
+    try:
+        return float(spec)
+    except ValueError:
+        pass
+    path = Path(spec)
+    if not path.is_file():
+        raise ValueError(f"--thickness {spec!r} is neither a number (mm) nor an existing field PLY")
+    fm, t = read_field_ply(path)
+    if len(fm.vertices) != len(m.vertices) or np.abs(fm.vertices - m.vertices).max() > 1e-6 * m.extents.max():
+        raise ValueError(f"{path}: the field belongs to another mesh or scale ({len(fm.vertices)} vertices vs "
+                         f"{len(m.vertices)}); use the same MESH, --scale-to and --repair as for thickness-field")
+    return t
+
+
+def _output_names(meshes, thicknesses, suffix):
+    """One output file name per job: the mesh's stem, with the wall added where stems repeat."""
+    stems = [Path(m).stem for m in meshes]
+    names = []
+    for stem, t in zip(stems, thicknesses):
+        if stems.count(stem) > 1:
+            tag = Path(t).stem if not _is_number(t) else f"t{float(t):g}mm"
+            stem = f"{stem}-{tag}"
+        names.append(stem + suffix)
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        fail(f"two jobs would write the same file ({', '.join(dup)}): give each mesh and wall its own name")
+    return names
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def hollow(
-    mesh: Path = _MESH,
-    thickness: str = typer.Option(..., "--thickness", help="Uniform wall in mm (e.g. 1.5) or a field PLY."),
-    out: Path = typer.Option(..., "--out", help="Hollowed mesh to write (STL, OBJ, PLY, OFF, 3MF)."),
+    meshes: list[Path] = typer.Argument(..., help="Mesh file(s): STL, OBJ, PLY, OFF or 3MF."),
+    thickness: list[str] = typer.Option(..., "--thickness", help="Uniform wall in mm (e.g. 1.5) or a field PLY; "
+                                        "once for every mesh, or once per mesh in the same order."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Hollowed mesh to write (one MESH): STL, OBJ, PLY, OFF, 3MF."),
+    out_dir: Optional[Path] = typer.Option(None, "--out-dir", help="Folder for a batch: NAME.stl (--format), "
+                                           "NAME.field.ply and NAME.report.json per mesh, and batch.json."),
+    out_format: str = typer.Option("stl", "--format", help="File type of the hollowed meshes in --out-dir: "
+                                   "stl, 3mf, obj, ply or off."),
     grid: int = typer.Option(256, "--grid", help="Grid nodes along the longest side."),
     scale_to: Optional[float] = _SCALE,
     repair: bool = _REPAIR,
     allow_thin: bool = typer.Option(False, "--allow-thin", help="Hollow even where walls are under two cells (warn)."),
-    report: Optional[Path] = typer.Option(None, "--report", help="Also write a picture of the field (PNG)."),
+    report: Optional[Path] = typer.Option(None, "--report", help="Also write a picture of the field (PNG; one MESH)."),
     max_triangles: Optional[int] = _MAX_TRI,
+    executor: Optional[str] = EXECUTOR,
+    executor_config: Optional[Path] = EXECUTOR_CONFIG,
     as_json: bool = _JSON,
 ):
-    """Non-uniform hollowing: outer surface plus an inner shell at the field's depth, one closed mesh."""
-    import numpy as np
+    """Non-uniform hollowing: outer surface plus an inner shell at the field's depth, one closed mesh per input.
 
-    from design.field import read_field_ply, write_field_ply
-    from design.hollow import HollowError, hollow as run_hollow
+    Meshes are read and checked here; the hollowing (with its output checks) runs on the executor, and the
+    files are written here as each result comes back (a failed mesh is reported and the others go on).
+    """
+    from bendlab.batch import Job
+    from bendlab.jobs import hollow_part
 
-    m, mrep = _load(mesh, scale_to, repair, max_triangles)
-    try:
-        t = float(thickness)
-    except ValueError:
-        path = Path(thickness)
-        if not path.is_file():
-            fail(f"--thickness {thickness!r} is neither a number (mm) nor an existing field PLY")
+    if (out is None) == (out_dir is None):
+        fail("give --out FILE for one mesh or --out-dir DIR for a batch")
+    if out is not None and len(meshes) > 1:
+        fail(f"--out names one file but {len(meshes)} meshes were given: use --out-dir")
+    if report is not None and len(meshes) > 1:
+        fail("--report draws one mesh's field: give it with one MESH")
+    if len(thickness) not in (1, len(meshes)):
+        fail(f"--thickness was given {len(thickness)} times for {len(meshes)} meshes: once for all, or once per mesh")
+    if out_format not in ("stl", "3mf", "obj", "ply", "off"):
+        fail(f"--format must be stl, 3mf, obj, ply or off, not {out_format!r}")
+    walls = list(thickness) * len(meshes) if len(thickness) == 1 else list(thickness)
+    if out_dir is not None:
+        names = _output_names(meshes, walls, f".{out_format}")
+        out_dir.mkdir(parents=True, exist_ok=True)
+        targets = [out_dir / n for n in names]
+    else:
+        targets = [out]
+    jobs, early = [], []
+    for mesh_path, wall, target in zip(meshes, walls, targets):
+        name = f"{mesh_path} ({wall} mm)" if _is_number(wall) else f"{mesh_path} ({Path(wall).name})"
         try:
-            fm, t = read_field_ply(path)
+            m, mrep = _load_or_raise(mesh_path, scale_to, repair, max_triangles)
+            t = _thickness_of(wall, m)
         except ValueError as exc:
-            fail(str(exc))
-        if len(fm.vertices) != len(m.vertices) or np.abs(fm.vertices - m.vertices).max() > 1e-6 * m.extents.max():
-            fail(f"{path}: the field belongs to another mesh or scale ({len(fm.vertices)} vertices vs "
-                 f"{len(m.vertices)}); use the same MESH, --scale-to and --repair as for thickness-field")
+            if out is not None:
+                fail(str(exc))
+            early.append((name, str(exc)))
+            continue
+        jobs.append(Job(name, hollow_part, (m.vertices, m.faces, t),
+                        {"grid": grid, "thin_wall": "warn" if allow_thin else "refuse"},
+                        context={"mesh": m, "mesh_report": mrep, "thickness": t, "out": target,
+                                 "source": mesh_path, "batch": out_dir is not None}))
+
+    def write(job, value):
+        return _write_hollowed(job.context, value, report=report)
+
+    single = out is not None
+    from bendlab.batch import Outcome
+
+    early = [Outcome(n, "failed", error=e, bad_input=True) for n, e in early]
+    with seam_for(executor, executor_config, len(jobs), quiet=as_json or single) as seam:
+        if single and jobs:
+            with _status(f"hollowing on a {grid} grid"):
+                outcomes = run_jobs(jobs, seam, on_done=write, quiet=True)
+        else:
+            outcomes = run_jobs(jobs, seam, on_done=write, early=early, quiet=as_json)
+    if single:
+        oc = outcomes[0]
+        if oc.state != "done":
+            fail(oc.error, EXIT_BAD_INPUT if oc.bad_input else EXIT_FAILED)
+        rep = oc.written
+        _say_hollowed(rep, as_json)
+        if not _hollow_ok(rep):
+            typer.echo(f"error: the hollowed mesh failed its checks: {json.dumps({k: rep.get(k) for k in ('watertight', 'self_intersections', 'shells_touch')})}", err=True)
+            raise typer.Exit(EXIT_FAILED)
+        return
+    bad_checks = [oc for oc in outcomes if oc.state == "done" and not _hollow_ok(oc.written)]
+    for oc in bad_checks:
+        oc.state, oc.error = "failed", "the hollowed mesh failed its checks (kept for inspection): " + json.dumps(
+            {k: oc.written.get(k) for k in ("watertight", "self_intersections", "shells_touch")})
+    summary = {"out_dir": str(out_dir), "grid": grid, "executor": seam.description,
+               "jobs": [oc.to_json_dict() | {"files": {k: oc.written[k] for k in ("out", "field_ply", "report_json")}
+                                             if oc.written else None} for oc in outcomes]}
+    _write_json_atomic(out_dir / "batch.json", summary)
+    if as_json:
+        print_json(summary)
+    finish_batch(outcomes, quiet=as_json)
+
+
+def _load_or_raise(mesh_path, scale_to, repair, max_triangles):
+    from design.meshio import MeshError, load_mesh
+
     try:
-        with _status(f"hollowing on a {grid} grid"):
-            res = run_hollow(m, t, grid=grid, thin_wall="warn" if allow_thin else "refuse")
-    except HollowError as exc:
-        fail(str(exc))
-    res.mesh.export(str(out))
+        if max_triangles is None:
+            return load_mesh(mesh_path, scale_to=scale_to, repair=repair)
+        return load_mesh(mesh_path, scale_to=scale_to, repair=repair, max_triangles=max_triangles)
+    except MeshError as exc:
+        raise ValueError(str(exc)) from None
+
+
+def _hollow_ok(rep: dict) -> bool:
+    return bool(rep.get("watertight", True) and rep.get("self_intersections", 0) == 0 and not rep.get("shells_touch"))
+
+
+def _write_json_atomic(path: Path, obj) -> None:
+    tmp = path.with_name(f".{path.name}.part")
+    tmp.write_text(json.dumps(obj, indent=1, default=_json_default))
+    tmp.replace(path)
+
+
+def _json_default(o):
+    return o.tolist() if hasattr(o, "tolist") else str(o)
+
+
+def _write_hollowed(ctx: dict, value: dict, *, report) -> dict:
+    """Write one hollowed mesh, its field PLY and report (each beside its name, then renamed)."""
+    import numpy as np
+    import trimesh
+
+    from design.field import write_field_ply
+
+    m, t, out = ctx["mesh"], ctx["thickness"], Path(ctx["out"])
+    hol = trimesh.Trimesh(value["vertices"], value["faces"], process=False)
+    ftype = out.suffix.lstrip(".").lower() or "stl"
+    tmp = out.with_name(f".{out.name}.part")
+    try:
+        hol.export(str(tmp), file_type=ftype)
+        tmp.replace(out)
+    finally:
+        tmp.unlink(missing_ok=True)
     t_vert = np.full(len(m.vertices), t) if np.ndim(t) == 0 else np.asarray(t)
     field_path = out.with_suffix(".field.ply")
-    write_field_ply(field_path, m, t_vert)
+    tmp = field_path.with_name(f".{field_path.name}.part")
+    try:
+        write_field_ply(tmp, m, t_vert)
+        tmp.replace(field_path)
+    finally:
+        tmp.unlink(missing_ok=True)
     if report is not None:
-        _picture(report, m, t_vert, f"wall thickness, {Path(mesh).name}")
-    rep = {"mesh": mrep, "out": str(out), "field_ply": str(field_path), **res.report}
-    ok = rep.get("watertight", True) and rep.get("self_intersections", 0) == 0 and not rep.get("shells_touch")
+        _picture(report, m, t_vert, f"wall thickness, {Path(ctx['source']).name}")
+    rep = {"mesh": ctx["mesh_report"], "out": str(out), "field_ply": str(field_path), **value["report"]}
+    rep_path = out.with_suffix(".report.json")
+    if ctx["batch"]:
+        _write_json_atomic(rep_path, rep)
+        rep["report_json"] = str(rep_path)
+    return rep
+
+
+def _say_hollowed(rep: dict, as_json: bool) -> None:
     if as_json:
         print_json(rep)
-    else:
-        we = rep.get("wall_error", {})
-        typer.echo(f"{out}: {rep['inner_faces']} inner faces, material {rep['volume_material_mm3']:.0f} mm^3, "
-                   f"watertight {rep.get('watertight')}, self-intersections {rep.get('self_intersections')}, "
-                   f"wall error p95 {we.get('p95_mm', float('nan')):.3f} mm, "
-                   f"{rep['timings_s']['total_hollow']:.2f} s")
-    if not ok:
-        typer.echo(f"error: the hollowed mesh failed its checks: {json.dumps({k: rep.get(k) for k in ('watertight', 'self_intersections', 'shells_touch')})}", err=True)
-        raise typer.Exit(EXIT_FAILED)
+        return
+    we = rep.get("wall_error", {})
+    typer.echo(f"{rep['out']}: {rep['inner_faces']} inner faces, material {rep['volume_material_mm3']:.0f} mm^3, "
+               f"watertight {rep.get('watertight')}, self-intersections {rep.get('self_intersections')}, "
+               f"wall error p95 {we.get('p95_mm', float('nan')):.3f} mm, "
+               f"{rep['timings_s']['total_hollow']:.2f} s")
 
 
 def register(app: typer.Typer) -> None:

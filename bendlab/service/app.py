@@ -73,6 +73,8 @@ class ServiceSettings(Strict):
     token: str | None = None
     max_upload_bytes: int | None = None
     max_triangles: int | None = None
+    #: where the studio's hollowing runs (bendlab.executors): "local" (in the job's own process) or a cluster
+    executor: str = "local"
 
 
 def _checked_token(settings: ServiceSettings) -> str | None:
@@ -182,7 +184,11 @@ def _studio(settings: ServiceSettings):
 
     limits = {k: v for k, v in (("max_upload_bytes", settings.max_upload_bytes),
                                 ("max_triangles", settings.max_triangles)) if v is not None}
-    return Studio(Workspace(settings.workspace_dir, **limits), ModelShelf(settings.models_dir))
+    from bendlab.executors import parse_address
+
+    parse_address(settings.executor)  # ConfigError (a ValueError) names a bad address before serving
+    return Studio(Workspace(settings.workspace_dir, **limits), ModelShelf(settings.models_dir),
+                  executor=settings.executor)
 
 
 #: The cookie a page gets from ``?token=``: HttpOnly (scripts cannot read it), SameSite=Strict (other sites'

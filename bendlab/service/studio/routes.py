@@ -55,9 +55,10 @@ class _Open:
 class Studio:
     """State shared by the studio's routes: the workspace, the models, the jobs and the open sessions."""
 
-    def __init__(self, workspace: Workspace, models: ModelShelf):
+    def __init__(self, workspace: Workspace, models: ModelShelf, *, executor: str = "local"):
         self.ws = workspace
         self.models = models
+        self.executor = executor
         self.jobs = JobRunner(workspace.private / "jobs")
         self._sessions: OrderedDict[str, _Open] = OrderedDict()
         self._lock = threading.Lock()
@@ -411,7 +412,8 @@ def _session_routes(app: FastAPI, studio: Studio) -> None:
         job = studio.jobs.submit("hollow", work.hollow_job,
                                  {"path": str(o.path), "scale_to_mm": o.scale_to_mm, "grid": grid,
                                   "allow_thin": bool(msg.get("allow_thin", False)),
-                                  "max_triangles": studio.ws.max_triangles}, prepare=prepare)
+                                  "max_triangles": studio.ws.max_triangles, "executor": studio.executor},
+                                 prepare=prepare)
         return {"job": job.id}
 
     @app.post("/studio/api/designs", tags=["studio"], summary="Load a design document: restore its state")

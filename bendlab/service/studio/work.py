@@ -81,7 +81,7 @@ def hollow_job(params: dict, outdir: Path, progress) -> dict:
 
     The design document (``design.json``) was written by the server before the job started.
     """
-    from design.hollow import HollowError, hollow
+    from design.hollow import HollowError
 
     progress("loading", 0.01, "reading the mesh")
     mesh, _ = load_scaled(params["path"], params.get("scale_to_mm"), max_triangles=params["max_triangles"])
@@ -94,25 +94,55 @@ def hollow_job(params: dict, outdir: Path, progress) -> dict:
         progress(stage, 0.02 + 0.9 * fraction, f"hollowing on a {grid} grid: {stage.replace('_', ' ')}")
 
     try:
-        res = hollow(mesh, t, grid=grid, thin_wall="warn" if params.get("allow_thin") else "refuse", progress=tick)
+        value = _hollow_through_seam(mesh, t, grid=grid, thin_wall="warn" if params.get("allow_thin") else "refuse",
+                                     executor=params.get("executor", "local"), progress=progress, tick=tick)
     except HollowError as exc:
         why = str(exc).replace("--grid", "the grid")  # the CLI's wording, said in the page's terms
         raise ValueError(f"{why}; or tick 'allow thin walls'" if "cells" in why else why) from None
+    import trimesh
+
+    res_mesh = trimesh.Trimesh(value["vertices"], value["faces"], process=False)
+    res_report = value["report"]
     progress("writing", 0.93, "writing STL and 3MF")
-    out = res.mesh
+    out = res_mesh
     out.export(outdir / "hollowed.stl")
     out.export(outdir / "hollowed.3mf")
-    n_outer = int(res.report["outer_faces"])
+    n_outer = int(res_report["outer_faces"])
     shell = np.zeros(len(out.faces), np.uint8)
     shell[n_outer:] = 1
     write_geometry(outdir / "hollowed.bin", out.vertices, out.faces, shell=shell)
     shells = int(out.body_count)
-    rep = {k: v for k, v in res.report.items() if k not in ("timings_s",)}
+    rep = {k: v for k, v in res_report.items() if k not in ("timings_s",)}
     rep["shells"] = shells
-    rep["timings_s"] = res.report["timings_s"]
+    rep["timings_s"] = res_report["timings_s"]
     (outdir / "report.json").write_text(json.dumps(rep, indent=1, default=float))
     # the folder is named by the job id: the result names its download URLs (docs/studio.md)
     files = {k: f"/studio/api/jobs/{outdir.name}/files/{v}" for k, v in
              {"stl": "hollowed.stl", "3mf": "hollowed.3mf", "design": "design.json", "mesh_bin": "hollowed.bin",
               "report": "report.json"}.items()}
     return {"report": json.loads(json.dumps(rep, default=float)), "files": files}
+
+
+def _hollow_through_seam(mesh, t, *, grid, thin_wall, executor, progress, tick) -> dict:
+    """The hollowing itself through the batch seam (bendlab.executors): here, or on a Dask cluster.
+
+    Here, the stages report through ``tick``; a cluster reports nothing until it is done, so the bar shows
+    the time it has been running.  Cancelling the job kills this process, and the cluster drops a task
+    whose client is gone.
+    """
+    from bendlab.executors import open_executor
+    from bendlab.jobs import hollow_part
+
+    with open_executor(executor, n_jobs=1) as seam:
+        if seam.in_process:
+            return hollow_part(mesh.vertices, mesh.faces, t, grid=grid, thin_wall=thin_wall, progress=tick)
+        fut = seam.executor.submit(hollow_part, np.asarray(mesh.vertices), np.asarray(mesh.faces), t, grid=grid,
+                                   thin_wall=thin_wall)
+        t0 = time.monotonic()
+        while True:
+            try:
+                return fut.result(timeout=0.5)
+            except TimeoutError:
+                el = time.monotonic() - t0
+                progress("hollowing", 0.02 + 0.9 * min(el / (el + 10.0), 0.97),
+                         f"hollowing on a {grid} grid on {seam.description}: {el:.0f} s")
