@@ -30,11 +30,13 @@ class LoopbackCluster:
     the nanny would start a new one).
     """
 
-    def __init__(self, n_workers: int = 2, *, nanny: bool = True, log_dir: Path | None = None):
+    def __init__(self, n_workers: int = 2, *, nanny: bool = True, log_dir: Path | None = None, tls=None):
         self.n_workers = n_workers
         self.nanny = nanny
         self.port = free_port()
-        self.address = f"tcp://127.0.0.1:{self.port}"
+        #: (ca_file, cert_file, key_file): every party speaks TLS with these (docs/scale.md)
+        self.tls = tls
+        self.address = f"{'tls' if tls else 'tcp'}://127.0.0.1:{self.port}"
         self.log_dir = log_dir
         self.scheduler = None
         self.workers: dict[str, subprocess.Popen] = {}
@@ -50,7 +52,8 @@ class LoopbackCluster:
 
     def __enter__(self):
         self.scheduler = self._spawn(["scheduler", "--host", "127.0.0.1", "--port", str(self.port),
-                                      "--no-dashboard"], "scheduler")
+                                      "--no-dashboard", *self._tls_args(), *(["--protocol", "tls"] if self.tls else [])],
+                                     "scheduler")
         self._wait_port()
         for k in range(1, self.n_workers + 1):
             self.start_worker(f"w{k}")
@@ -62,7 +65,14 @@ class LoopbackCluster:
                 "--memory-limit", "0"]
         if not self.nanny:
             args.append("--no-nanny")
+        args += self._tls_args()
         self.workers[name] = self._spawn(args, name)
+
+    def _tls_args(self):
+        if not self.tls:
+            return []
+        ca, cert, key = self.tls
+        return ["--tls-ca-file", str(ca), "--tls-cert", str(cert), "--tls-key", str(key)]
 
     def _wait_port(self, timeout: float = 60.0) -> None:
         t_end = time.monotonic() + timeout
@@ -78,7 +88,14 @@ class LoopbackCluster:
     def client(self):
         from distributed import Client
 
-        return Client(self.address, timeout="30s", set_as_default=False)
+        security = None
+        if self.tls:
+            from distributed.security import Security
+
+            ca, cert, key = self.tls
+            security = Security(tls_ca_file=str(ca), tls_client_cert=str(cert), tls_client_key=str(key),
+                                require_encryption=True)
+        return Client(self.address, timeout="30s", set_as_default=False, security=security)
 
     def wait_workers(self, n: int, timeout: float = 90.0) -> None:
         with self.client() as c:

@@ -9,6 +9,7 @@ from typing import Optional
 
 import typer
 
+from bendlab.commands.batching import EXECUTOR, EXECUTOR_CONFIG, seam_for
 from bendlab.commands.common import EXIT_BAD_INPUT, fail, print_json
 
 
@@ -49,6 +50,11 @@ class _MethodProgress:
         self.progress.update(self.task, description=f"leave-one-out: {name}")
 
 
+def _folds(seam):
+    """The executor the cross-validation folds go to; None (in order, here) when the seam is one thread."""
+    return None if seam.in_process else seam.executor
+
+
 def _print_table(results, title: str):
     from rich.console import Console
     from rich.table import Table
@@ -82,6 +88,8 @@ def train_cmd(
     t_max: Optional[float] = typer.Option(None, "--t-max", help="Thickest wall, mm (default: campaign's)."),
     min_bore: Optional[float] = typer.Option(None, "--min-bore", help="Smallest bore diameter D - 2t, mm "
                                              "(default: the campaign's smallest)."),
+    executor: Optional[str] = EXECUTOR,
+    executor_config: Optional[Path] = EXECUTOR_CONFIG,
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary."),
 ):
     """Learn the thickness function t(D, M) from a campaign and write the model file."""
@@ -92,10 +100,11 @@ def train_cmd(
         fail(f"unknown method {method!r}; choose auto or one of {', '.join(METHODS)}")
     camp = _load(campaign)
     try:
-        with _MethodProgress(len(METHODS) if method == "auto" else 1, as_json) as progress:
+        with seam_for(executor, executor_config, None, quiet=True) as seam, \
+                _MethodProgress(len(METHODS) if method == "auto" else 1, as_json) as progress:
             result = train_with_results(camp.frame, camp.metadata, method=method, seed=seed,
                                         campaign=camp.provenance(), t_min_mm=t_min, t_max_mm=t_max,
-                                        min_bore_mm=min_bore, progress=progress)
+                                        min_bore_mm=min_bore, progress=progress, executor=_folds(seam))
         model = result.model
         model.save(out)
     except ValueError as exc:
@@ -163,9 +172,11 @@ def compare_cmd(
     methods: Optional[str] = typer.Option(None, "--methods", help="Comma-separated methods (default: all)."),
     seed: int = typer.Option(0, "--seed"),
     report: Optional[Path] = typer.Option(None, "--report", help="Folder for plots and the table (CSV)."),
+    executor: Optional[str] = EXECUTOR,
+    executor_config: Optional[Path] = EXECUTOR_CONFIG,
     as_json: bool = typer.Option(False, "--json", help="Print the figures as JSON."),
 ):
-    """Cross-validated comparison table of the methods on a campaign."""
+    """Cross-validated comparison table of the methods on a campaign (folds on the executor)."""
     from design.models import METHODS, compare_data, fit_method
     from design.models.data import TrainingData, envelope_from, load_case_from
     from design.models.oracle import oracle_from_campaign
@@ -180,9 +191,11 @@ def compare_cmd(
     except ValueError as exc:
         fail(str(exc))
     env, lc = envelope_from(data), load_case_from(camp.metadata, data)
-    with _MethodProgress(len(names), as_json) as progress:
+    with seam_for(executor, executor_config, None, quiet=as_json) as seam, \
+            _MethodProgress(len(names), as_json) as progress:
         results = compare_data(data, envelope=env, load_case=lc, methods=names, seed=seed,
-                               oracle=oracle_from_campaign(camp.frame, camp.metadata), progress=progress)
+                               oracle=oracle_from_campaign(camp.frame, camp.metadata), progress=progress,
+                               executor=_folds(seam))
     files = []
     if report is not None:
         from design.models.report import write_report
