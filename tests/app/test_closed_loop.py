@@ -2,6 +2,7 @@
 tubes hollowed and loaded into the simulator from their own cross-sections, photographed, verified."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -153,3 +154,48 @@ def test_bad_target_file_is_refused(trained, tmp_path):
     res = CliRunner().invoke(app, ["design-tube", "--model", str(root / "model.json"), "--target",
                                    str(tmp_path / "bad.json"), "--diameter", "10", "--out", str(tmp_path / "t")])
     assert res.exit_code == 2 and "at least 4" in res.output
+
+
+def test_design_and_verify_a_batch_on_a_pool(trained, tmp_path):
+    """design-tube --targets / verify PHOTOS --designs: the batch forms, through a local pool of two processes."""
+    import vision
+
+    root, model = trained
+    runner = CliRunner()
+    curves = demo_targets(free_length_mm=model.free_length_mm, force_n=model.force_n,
+                          modulus_mpa=float(model.effective_modulus_mpa(10.0, 2.0)))
+    for name in ("taper", "soft-tip"):
+        save_target(tmp_path / f"{name}.json", curves[name])
+    (tmp_path / "targets.csv").write_text("name,target,diameter_mm,method\ntaper,taper.json,10,load-aware\n"
+                                          "soft-tip,soft-tip.json,10,\nlost,missing.json,10,\n")
+    tubes = tmp_path / "tubes"
+    res = runner.invoke(app, ["design-tube", "--model", str(root / "model.json"), "--targets",
+                              str(tmp_path / "targets.csv"), "--out-dir", str(tubes), "--grid", "224",
+                              "--executor", "local:2"])
+    assert res.exit_code == 1, res.output  # one row's curve is missing: reported, the others designed
+    assert "FAILED lost" in res.output and "missing.json" in res.output and "3 jobs: 2 done, 1 failed" in res.output
+    for name in ("taper", "soft-tip"):
+        assert {p.name for p in (tubes / name).iterdir()} == {"design.json", "tube.stl", "thickness.png"}
+    batch = json.loads((tubes / "batch.json").read_text())
+    assert [j["state"] for j in batch["jobs"]] == ["failed", "done", "done"]
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for name, stem in (("taper", "taper-1"), ("soft-tip", "soft-tip")):
+        mesh = trimesh.load(tubes / name / "tube.stl")
+        _, rec = _bend_part(mesh, name)
+        vision.write_image(photos / f"{stem}.png", rec.photo.image)
+    vision.write_image(photos / "taper-blank.png", np.full_like(rec.photo.image, 200))  # no part in it
+    vision.write_image(photos / "nameless.png", rec.photo.image)
+    res = runner.invoke(app, ["verify", *(str(photos / n) for n in ("taper-1.png", "soft-tip.png",
+                                                                  "taper-blank.png", "nameless.png")),
+                              "--designs", str(tubes), "--mm-per-px", str(rec.photo.mm_per_px), "--json",
+                              "--report", str(tmp_path / "figs"), "--executor", "local:2"])
+    assert res.exit_code == 1, res.output
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    by_photo = {Path(p.get("photo") or p["name"]).name: p for p in out["photos"]}
+    assert by_photo["taper-1.png"]["pass"] and by_photo["soft-tip.png"]["pass"], out
+    assert by_photo["taper-1.png"]["design"].endswith("taper/design.json")
+    assert by_photo["taper-blank.png"]["state"] == "failed" and by_photo["taper-blank.png"]["error"]
+    assert by_photo["nameless.png"]["state"] == "failed" and "no design" in by_photo["nameless.png"]["error"]
+    assert out["passed"] == 2 and (tmp_path / "figs" / "taper-1.png").is_file()
