@@ -58,9 +58,35 @@ class JobLines:
 
 
 class Outcomes(list):
-    """The outcomes of a batch, in input order; ``interrupted`` is True after a Ctrl-C."""
+    """The outcomes of a batch, in input order; ``interrupted`` is True after a Ctrl-C, ``executor`` says
+    what ran the jobs."""
 
     interrupted = False
+    executor = ""
+
+
+def run_on(executor: Optional[str], config: Optional[Path], jobs, *, on_done, early=(), quiet: bool = False,
+           spinner: str | None = None) -> Outcomes:
+    """Open the executor the options name and :func:`run_jobs` on it (``spinner``: a status line instead of
+    per-job lines, for a one-input command)."""
+    with seam_for(executor, config, len(jobs), quiet=quiet or spinner is not None) as seam:
+        if spinner is not None and jobs:
+            from rich.console import Console
+
+            with Console(stderr=True).status(spinner):
+                out = run_jobs(jobs, seam, on_done=on_done, early=early, quiet=True)
+        else:
+            out = run_jobs(jobs, seam, on_done=on_done, early=early, quiet=quiet)
+    out.executor = seam.description
+    return out
+
+
+def the_one(outcomes):
+    """The outcome of a one-input command; exit 2 (its input was refused) or 1 (it failed) with the reason."""
+    oc = outcomes[0]
+    if oc.state != "done":
+        fail(oc.error, EXIT_BAD_INPUT if oc.bad_input else EXIT_FAILED)
+    return oc
 
 
 def run_jobs(jobs, seam, *, on_done, early=(), quiet: bool = False) -> Outcomes:

@@ -8,8 +8,8 @@ from typing import Optional
 
 import typer
 
-from bendlab.commands.batching import EXECUTOR, EXECUTOR_CONFIG, finish_batch, run_jobs, seam_for
-from bendlab.commands.common import EXIT_BAD_INPUT, EXIT_FAILED, fail, print_json
+from bendlab.commands.batching import EXECUTOR, EXECUTOR_CONFIG, finish_batch, run_on, the_one
+from bendlab.commands.common import EXIT_FAILED, fail, print_json
 
 
 def register(app: typer.Typer) -> None:
@@ -111,15 +111,11 @@ def design_tube_cmd(
                                mesh=_trimesh(value), hollowing=value["hollowing"])
         return {"out": str(job.context["out"]), "design": value["design"], "doc": doc}
 
-    with seam_for(executor, executor_config, len(jobs), quiet=json_out or single) as seam:
-        outcomes = run_jobs(jobs, seam, on_done=write, early=early, quiet=json_out or single)
+    outcomes = run_on(executor, executor_config, jobs, on_done=write, early=early, quiet=json_out or single)
     if single:
-        oc = outcomes[0]
-        if oc.state != "done":
-            fail(oc.error, EXIT_BAD_INPUT if oc.bad_input else EXIT_FAILED)
-        _say_designed(oc.written, json_out)
+        _say_designed(the_one(outcomes).written, json_out)
         return
-    summary = {"out_dir": str(out_dir), "executor": seam.description,
+    summary = {"out_dir": str(out_dir), "executor": outcomes.executor,
                "jobs": [oc.to_json_dict() | ({"out": oc.written["out"],
                                               "predicted_max_deviation_pct": oc.written["doc"]["predicted_max_deviation_pct"],
                                               "reachable": oc.written["doc"]["reachable"]} if oc.written else {})
@@ -255,12 +251,9 @@ def verify_cmd(
                 raise ValueError(f"{campaign}: cannot store the verification ({exc})") from None
         return {"out": out, "verification": ver}
 
-    with seam_for(executor, executor_config, len(jobs), quiet=json_out or single) as seam:
-        outcomes = run_jobs(jobs, seam, on_done=write, early=early, quiet=json_out or single)
+    outcomes = run_on(executor, executor_config, jobs, on_done=write, early=early, quiet=json_out or single)
     if single:
-        oc = outcomes[0]
-        if oc.state != "done":
-            fail(oc.error, EXIT_BAD_INPUT if oc.bad_input else EXIT_FAILED)
+        oc = the_one(outcomes)
         _say_verified(oc.written, tolerance, json_out)
         if not oc.written["verification"].passed:
             raise typer.Exit(EXIT_FAILED)
@@ -268,7 +261,7 @@ def verify_cmd(
     done = [oc for oc in outcomes if oc.written]
     passed = sum(oc.written["verification"].passed for oc in done)
     if json_out:
-        print_json({"executor": seam.description, "passed": passed, "failed": len(done) - passed,
+        print_json({"executor": outcomes.executor, "passed": passed, "failed": len(done) - passed,
                     "photos": [oc.written["out"] if oc.written else oc.to_json_dict() for oc in outcomes]})
     else:
         for oc in done:

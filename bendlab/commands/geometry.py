@@ -10,8 +10,8 @@ from typing import Optional
 
 import typer
 
-from bendlab.commands.batching import EXECUTOR, EXECUTOR_CONFIG, finish_batch, run_jobs, seam_for
-from bendlab.commands.common import EXIT_BAD_INPUT, EXIT_FAILED, fail, print_json
+from bendlab.commands.batching import EXECUTOR, EXECUTOR_CONFIG, finish_batch, run_on, the_one
+from bendlab.commands.common import EXIT_FAILED, fail, print_json
 
 log = logging.getLogger(__name__)
 
@@ -24,13 +24,9 @@ _MAX_TRI = typer.Option(None, "--max-triangles", help="Refuse a mesh file with m
 
 
 def _load(mesh_path, scale_to, repair, max_triangles=None):
-    from design.meshio import MeshError, load_mesh
-
     try:
-        if max_triangles is None:
-            return load_mesh(mesh_path, scale_to=scale_to, repair=repair)
-        return load_mesh(mesh_path, scale_to=scale_to, repair=repair, max_triangles=max_triangles)
-    except MeshError as exc:
+        return _load_or_raise(mesh_path, scale_to, repair, max_triangles)
+    except ValueError as exc:
         fail(str(exc))
 
 
@@ -274,16 +270,10 @@ def hollow(
     from bendlab.batch import Outcome
 
     early = [Outcome(n, "failed", error=e, bad_input=True) for n, e in early]
-    with seam_for(executor, executor_config, len(jobs), quiet=as_json or single) as seam:
-        if single and jobs:
-            with _status(f"hollowing on a {grid} grid"):
-                outcomes = run_jobs(jobs, seam, on_done=write, quiet=True)
-        else:
-            outcomes = run_jobs(jobs, seam, on_done=write, early=early, quiet=as_json)
+    outcomes = run_on(executor, executor_config, jobs, on_done=write, early=early, quiet=as_json,
+                      spinner=f"hollowing on a {grid} grid" if single else None)
     if single:
-        oc = outcomes[0]
-        if oc.state != "done":
-            fail(oc.error, EXIT_BAD_INPUT if oc.bad_input else EXIT_FAILED)
+        oc = the_one(outcomes)
         rep = oc.written
         _say_hollowed(rep, as_json)
         if not _hollow_ok(rep):
@@ -294,7 +284,7 @@ def hollow(
     for oc in bad_checks:
         oc.state, oc.error = "failed", "the hollowed mesh failed its checks (kept for inspection): " + json.dumps(
             {k: oc.written.get(k) for k in ("watertight", "self_intersections", "shells_touch")})
-    summary = {"out_dir": str(out_dir), "grid": grid, "executor": seam.description,
+    summary = {"out_dir": str(out_dir), "grid": grid, "executor": outcomes.executor,
                "jobs": [oc.to_json_dict() | {"files": {k: oc.written[k] for k in ("out", "field_ply", "report_json")}
                                              if oc.written else None} for oc in outcomes]}
     _write_json_atomic(out_dir / "batch.json", summary)
