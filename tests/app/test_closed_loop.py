@@ -181,21 +181,21 @@ def test_design_and_verify_a_batch_on_a_pool(trained, tmp_path):
 
     photos = tmp_path / "photos"
     photos.mkdir()
-    for name, stem in (("taper", "taper-1"), ("soft-tip", "soft-tip")):
-        mesh = trimesh.load(tubes / name / "tube.stl")
-        _, rec = _bend_part(mesh, name)
+    _, rec = _bend_part(trimesh.load(tubes / "taper" / "tube.stl"), "taper")  # one print, photographed once
+    for stem in ("taper-1", "taper-2", "soft-tip"):  # the last is the taper's photo filed as the soft tip
         vision.write_image(photos / f"{stem}.png", rec.photo.image)
     vision.write_image(photos / "taper-blank.png", np.full_like(rec.photo.image, 200))  # no part in it
     vision.write_image(photos / "nameless.png", rec.photo.image)
-    res = runner.invoke(app, ["verify", *(str(photos / n) for n in ("taper-1.png", "soft-tip.png",
+    res = runner.invoke(app, ["verify", *(str(photos / n) for n in ("taper-1.png", "taper-2.png", "soft-tip.png",
                                                                   "taper-blank.png", "nameless.png")),
                               "--designs", str(tubes), "--mm-per-px", str(rec.photo.mm_per_px), "--json",
                               "--report", str(tmp_path / "figs"), "--executor", "local:2"])
     assert res.exit_code == 1, res.output
     out = json.loads(res.stdout.strip().splitlines()[-1])
     by_photo = {Path(p.get("photo") or p["name"]).name: p for p in out["photos"]}
-    assert by_photo["taper-1.png"]["pass"] and by_photo["soft-tip.png"]["pass"], out
+    assert by_photo["taper-1.png"]["pass"] and by_photo["taper-2.png"]["pass"], out
     assert by_photo["taper-1.png"]["design"].endswith("taper/design.json")
+    assert not by_photo["soft-tip.png"]["pass"] and by_photo["soft-tip.png"]["design"].endswith("soft-tip/design.json")
     assert by_photo["taper-blank.png"]["state"] == "failed" and by_photo["taper-blank.png"]["error"]
     assert by_photo["nameless.png"]["state"] == "failed" and "no design" in by_photo["nameless.png"]["error"]
     assert out["passed"] == 2 and (tmp_path / "figs" / "taper-1.png").is_file()
