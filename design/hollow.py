@@ -25,6 +25,21 @@ How it stays fast and exact:
    each vertex's edge, to a fraction of a cell, instead of linear interpolation of node values.
 4. The outer surface plus the inner surface (oriented to face the void) form one closed mesh; the result is
    checked (watertight, exact self-intersections, achieved wall against the target field).
+
+How the checks stay exact and cheap (:func:`_check`):
+
+* Watertightness and winding from one sort of integer edge keys (:func:`design.meshio.edge_table`).
+* Self-intersections by cells.  Every inner vertex lies strictly inside its own grid edge (checked with exact
+  float comparisons against the grid's node coordinates), so every inner triangle lies in the closed box of
+  one grid cell.  Triangles in cells that share no point cannot meet; triangles in two cells that share a
+  grid face meet only in that face, where each one's trace is the hull of its vertices there: the exact test
+  is whether two traces (chords of the square with ends inside its edges) cross.  Triangles of one cell are
+  tested exactly (``igl.predicates``: orient3d for a quad's two halves, libigl's own test otherwise), the
+  outer surface by libigl's test, and outer against inner only for inner triangles not proven inside by a
+  vertex deeper than the triangle's size (d is 1-Lipschitz).  A mesh that is not laid out this way (edited
+  after hollowing, another grid) gets libigl's test over the whole mesh, as before.
+* The thinnest wall over every inner vertex: ``hollow`` knows d there exactly from the root-finding (each
+  vertex is the last point evaluated), :func:`check_hollow` computes it again.
 """
 
 from __future__ import annotations
@@ -39,6 +54,7 @@ import igl
 import numpy as np
 import trimesh
 
+from design.meshio import edge_table, self_intersection_pairs, volume as _volume
 from design.tolerances import DEGENERATE_AREA_REL, NORM_FLOOR, ZERO_NUDGE_REL
 
 log = logging.getLogger(__name__)
@@ -73,6 +89,19 @@ _NODE_CLEARANCE = 1e-3
 #: Cap on the Illinois iterations per edge; false position converges superlinearly (order about 1.44),
 #: so a one-cell bracket reaches the default 1e-2-cell tolerance long before it.
 _ROOT_MAX_ITER = 40
+#: Band candidates classified per batch: bounds the temporaries (centres, closest points, barycentric
+#: coordinates) to a few tens of MB at any grid, instead of a few hundred bytes per band node at once.
+_BAND_CHUNK = 1 << 18
+#: Relative margin on an upper bound |c - q| >= |d(c)| computed in floating point (a few ulps would do).
+_BOUND_MARGIN_REL = 1e-9
+#: An inner triangle is proven clear of the outer surface when one of its vertices lies deeper than the
+#: triangle's longest edge (d is 1-Lipschitz); this relative margin covers the rounding of both.
+_CLEAR_MARGIN_REL = 1e-6
+#: The cell test of self-intersections takes only well-conditioned shells: vertices at least this many cells
+#: off the grid nodes (hollow keeps them ``_NODE_CLEARANCE`` off), and it settles a pair of one cell itself
+#: only when the one's plane clears the other's corners by this many cells (far above rounding and libigl's
+#: tolerances); closer calls go to libigl's test, so both give the same verdicts.
+_CELL_TEST_MARGIN = 1e-6
 
 
 class HollowError(ValueError):
@@ -98,6 +127,34 @@ class HollowResult:
     inner: trimesh.Trimesh
     report: dict = field(default_factory=dict)
 
+    def __reduce__(self):
+        # Sent back from process pools and Dask workers: only the arrays and the report travel (trimesh would
+        # pickle its caches too), faces as int32 where they fit, and the inner shell as the tail of the
+        # result mesh when it is one (as hollow makes it), instead of a second copy.
+        V, F = np.asarray(self.mesh.vertices), np.asarray(self.mesh.faces)
+        Vi, Fi = np.asarray(self.inner.vertices), np.asarray(self.inner.faces)
+        nv, nf = len(V) - len(Vi), len(F) - len(Fi)
+        tail = (nv >= 0 and nf >= 0 and np.array_equal(V[nv:], Vi)
+                and np.array_equal(F[nf:], Fi + nv))
+        inner = (nv, nf) if tail else (Vi, _compact_faces(Fi))
+        return _rebuild_result, (V, _compact_faces(F), inner, self.report)
+
+
+def _compact_faces(F):
+    F = np.asarray(F)
+    return F.astype(np.int32) if len(F) and F.max() < 2**31 - 1 else F
+
+
+def _rebuild_result(V, F, inner, report):
+    F = np.asarray(F, dtype=np.int64)
+    if isinstance(inner, tuple) and len(inner) == 2 and np.ndim(inner[0]) == 0:
+        nv, nf = inner
+        Vi, Fi = V[nv:].copy(), F[nf:] - nv
+    else:
+        Vi, Fi = inner[0], np.asarray(inner[1], dtype=np.int64)
+    return HollowResult(mesh=trimesh.Trimesh(V, F, process=False), inner=trimesh.Trimesh(Vi, Fi, process=False),
+                        report=report)
+
 
 class WallSurface:
     """A closed outer surface with its wall-thickness field: exact d and d_s queries, mm.
@@ -119,6 +176,8 @@ class WallSurface:
     V : (V, 3) float, mm
     F : (F, 3) int64
     t : (V,) float, mm
+    uniform_mm : float or None
+        The wall when it is the same at every vertex (then t(q) needs no barycentric interpolation).
     n_queries : int
         Distance queries answered so far (points).
 
@@ -136,6 +195,7 @@ class WallSurface:
         self.V = np.ascontiguousarray(vertices, dtype=float)
         self.F = np.ascontiguousarray(faces, dtype=np.int64)
         self.t = np.ascontiguousarray(thickness, dtype=float)
+        self.uniform_mm = float(self.t[0]) if len(self.t) and np.all(self.t == self.t[0]) else None
         self.n_queries = 0
         self._tree = igl.AABB()
         self._tree.init(self.V, self.F)
@@ -150,14 +210,24 @@ class WallSurface:
         self._en = en[:, [1, 2, 0], :]
 
     def _closest(self, points):
-        """Squared distance, closest face and point; large batches split over threads (libigl drops the GIL)."""
+        """Squared distance, closest face and point; large batches split over threads (libigl drops the GIL).
+
+        Each thread writes its share into the outputs, so nothing is concatenated afterwards.
+        """
+        n = len(points)
         n_workers = min(_MAX_THREADS, os.cpu_count() or 1)
-        if len(points) < _THREAD_MIN_POINTS or n_workers == 1:
+        if n < _THREAD_MIN_POINTS or n_workers == 1:
             return self._tree.squared_distance(self.V, self.F, points)
-        chunks = np.array_split(points, n_workers)
+        sq, face, close = np.empty(n), np.empty(n, np.int64), np.empty((n, 3))
+        cuts = np.linspace(0, n, n_workers + 1).astype(np.int64)
+
+        def work(k):
+            a, b = cuts[k], cuts[k + 1]
+            sq[a:b], face[a:b], close[a:b] = self._tree.squared_distance(self.V, self.F, points[a:b])
+
         with ThreadPoolExecutor(n_workers) as pool:
-            parts = list(pool.map(lambda q: self._tree.squared_distance(self.V, self.F, q), chunks))
-        return tuple(np.concatenate([p[k] for p in parts]) for k in range(3))
+            list(pool.map(work, range(n_workers)))
+        return sq, face, close
 
     def distance(self, points):
         """Signed distance (negative inside), closest face and closest point, mm, for (N, 3) points.
@@ -205,6 +275,8 @@ class WallSurface:
 
     def thickness_at(self, faces, closest):
         """t(q), (N,) float, mm, interpolated barycentrically at points ``closest`` (N, 3) on ``faces`` (N,)."""
+        if self.uniform_mm is not None:
+            return np.full(len(faces), self.uniform_mm)
         tri = self.V[self.F[faces]]
         bary = _barycentric(closest, tri[:, 0], tri[:, 1], tri[:, 2])
         return np.einsum("ij,ij->i", bary, self.t[self.F[faces]])
@@ -420,6 +492,8 @@ def hollow(mesh, thickness, *, grid=256, min_wall_cells=2.0, thin_wall="refuse",
 
     t0 = time.perf_counter()
     cells = _sign_change_cells(band, g)
+    band_nodes = int(len(band.node_ids))
+    del band  # the band's arrays are not needed past here (memory at fine grids)
     timings["cells"] = time.perf_counter() - t0
     if len(cells.corners) == 0:
         raise HollowError(f"no room for a hollow: the walls ({surf.t.min():.3g}-{surf.t.max():.3g} mm) fill the "
@@ -429,25 +503,30 @@ def hollow(mesh, thickness, *, grid=256, min_wall_cells=2.0, thin_wall="refuse",
     t0 = time.perf_counter()
     _, faces, e2v = igl.marching_cubes(cells.values, np.ascontiguousarray(cells.points_mm),
                                        np.ascontiguousarray(cells.corners), 0.0)
+    n_cells = int(len(cells.corners))
     timings["marching_cubes"] = time.perf_counter() - t0
     tick("roots", 0.55)
 
     t0 = time.perf_counter()
-    verts = _edge_roots(surf, g, cells, e2v, tol_cells=root_tol_cells)
+    verts, depth = _edge_roots(surf, g, cells, e2v, tol_cells=root_tol_cells)
+    del cells, e2v
     timings["roots"] = time.perf_counter() - t0
     tick("assemble", 0.6)
 
     t0 = time.perf_counter()
     result, inner, volumes = _assemble(surf, verts, faces)
+    del verts, faces
+    inner_edges = edge_table(inner.faces)
     timings["assemble"] = time.perf_counter() - t0
 
-    report = _report(surf, g, cells, inner, volumes, thin_report)
+    report = _report(surf, g, band_nodes, n_cells, inner, inner_edges, volumes, thin_report)
     if check:
         tick("checks", 0.62)
         t0 = time.perf_counter()
-        report.update(_check(result, inner, surf, g.cell_mm, sample_points, seed))
+        report.update(_check(result, inner, surf, g, sample_points, seed, inner_depth_mm=depth,
+                             inner_edges=inner_edges, timings=timings))
         timings["checks"] = time.perf_counter() - t0
-    timings["total_hollow"] = sum(v for k, v in timings.items() if k != "checks")
+    timings["total_hollow"] = sum(v for k, v in timings.items() if not k.startswith("checks"))
     report["timings_s"] = timings
     tick("done", 1.0)
     return HollowResult(mesh=result, inner=inner, report=report)
@@ -460,7 +539,8 @@ def _setup(mesh, thickness, *, grid):
     returns the :class:`WallSurface` and the :class:`_Grid` (cell h = longest side / (grid - 1), mm).
     Raises HollowError for an open mesh, a bad field or too coarse a grid.
     """
-    if not mesh.is_watertight or not mesh.is_winding_consistent:
+    et = edge_table(mesh.faces)  # trimesh's is_watertight and is_winding_consistent, by one integer sort
+    if not et.watertight or not et.winding_consistent:
         raise HollowError("the mesh is not closed and consistently oriented; load it with "
                           "design.meshio.load_mesh (or `--repair`) first")
     surf = WallSurface(mesh.vertices, mesh.faces, _vertex_thickness(mesh, thickness))
@@ -503,6 +583,10 @@ def _band(surf, g):
     delta] (delta half a cell diagonal; near the wall the local thickness range) is decided for all its
     nodes, the rest are refined.  Takes the :class:`WallSurface` and the :class:`_Grid`; returns the
     :class:`_Band` (the single nodes tested, with exact d_s in mm where kept, and the decided levels).
+
+    A block needs no query at all when its parent's closest surface point q is near enough: |c - q| >=
+    |d(c)|, so d >= -|c - q| - r over the block, and a block with -|c - q| - r above the band is positive
+    (the state its query would have given).  Candidates are classified in batches of ``_BAND_CHUNK``.
     """
     lo_corner, h, dims = g.lo_mm, g.cell_mm, g.dims
     t_min, t_max = float(surf.t.min()), float(surf.t.max())
@@ -510,52 +594,71 @@ def _band(surf, g):
     band_lo, band_hi = -t_max - delta, -t_min + delta
     sizes = [b for b in _BLOCK_SIZES if b < g.grid // 2] + [1]
     states = []  # per level: (block size, dense int8 state array)
-    parent_r = np.inf
-    cand = None  # integer block coordinates at the current level
-    parent_val = None
     local_t = _local_thickness_range(surf, lo_corner, h, t_max, delta) if t_max > t_min else None
+    nb = -(-dims // sizes[0])
+    # integer block coordinates at the current level (int32: grids stay far below 2^31 nodes a side)
+    cand = np.stack(np.meshgrid(*[np.arange(n, dtype=np.int32) for n in nb], indexing="ij"), -1).reshape(-1, 3)
+    parent_val = parent_q = None  # the parent's exact d (mm) and closest surface point (mm), per candidate
+    parent_r = np.inf
     for li, b in enumerate(sizes):
         nb = -(-dims // b)
-        if li == 0:
-            cand = np.stack(np.meshgrid(*[np.arange(n) for n in nb], indexing="ij"), -1).reshape(-1, 3)
         r = 0.5 * (b - 1) * _SQRT3 * h
-        centers = lo_corner + (cand * b + 0.5 * (b - 1)) * h
-        # a block whose parent lies wholly inside the mesh (|d - d_parent| <= r_parent) is inside too: its
-        # distance comes from the persistent tree without a sign test; the rest need pseudonormal signs
-        d = np.empty(len(cand))
-        deep = np.zeros(len(cand), bool) if li == 0 else parent_val + parent_r < 0
-        face = np.empty(len(cand), np.int64)
-        close = np.empty((len(cand), 3))
-        for sel, query in ((deep, surf.inside_distance), (~deep, surf.distance)):
-            if sel.any():
-                d[sel], face[sel], close[sel] = query(centers[sel])
-        lo_b = np.full(len(cand), band_lo)
-        hi_b = np.full(len(cand), band_hi)
-        if local_t is not None and b <= _LOCAL_MAX_BLOCK:
-            # near the wall, only the walls asked for close by count (see _local_thickness_range)
-            near = np.abs(d) <= t_max + delta + r
-            tl, th = local_t(centers[near])
-            lo_b[near], hi_b[near] = -th - delta, -tl + delta
-        state = np.full(len(cand), _KEPT, np.int8)
-        state[d + r < lo_b] = _NEG
-        state[d - r > hi_b] = _POS
-        if b == 1:  # d_s only where the exact value is used: the nodes in the band
-            core_n = state == _KEPT
-            ds = np.full(len(cand), np.nan)
-            ds[core_n] = d[core_n] + surf.thickness_at(face[core_n], close[core_n])
-            return _Band(node_ids=_lin(cand, dims), node_ds=ds, node_state=state, levels=states)
+        last = b == 1
+        n = len(cand)
+        state = np.full(n, _POS, np.int8)  # what the bound decides; overwritten where a query is made
+        val = np.full(n, np.nan)  # d at kept blocks (coarse levels), d_s at kept nodes (last level)
+        close_all = None if last else np.full((n, 3), np.nan)
+        for s0 in range(0, n, _BAND_CHUNK):
+            sl = slice(s0, min(n, s0 + _BAND_CHUNK))
+            centers = lo_corner + (cand[sl] * b + 0.5 * (b - 1)) * h
+            if parent_q is None:
+                todo = np.arange(len(centers))
+            else:
+                ub = np.linalg.norm(centers - parent_q[sl], axis=1) * (1 + _BOUND_MARGIN_REL)
+                todo = np.flatnonzero(-ub - r <= band_hi)
+            pts = centers[todo]
+            # a block whose parent lies wholly inside the mesh (|d - d_parent| <= r_parent) is inside too: its
+            # distance comes from the persistent tree without a sign test; the rest need pseudonormal signs
+            deep = np.zeros(len(todo), bool) if parent_val is None else parent_val[sl][todo] + parent_r < 0
+            d = np.empty(len(todo))
+            face = np.empty(len(todo), np.int64)
+            close = np.empty((len(todo), 3))
+            for sel, query in ((deep, surf.inside_distance), (~deep, surf.distance)):
+                if sel.any():
+                    d[sel], face[sel], close[sel] = query(pts[sel])
+            lo_b = np.full(len(todo), band_lo)
+            hi_b = np.full(len(todo), band_hi)
+            if local_t is not None and b <= _LOCAL_MAX_BLOCK:
+                # near the wall, only the walls asked for close by count (see _local_thickness_range)
+                near = np.abs(d) <= t_max + delta + r
+                tl, th = local_t(pts[near])
+                lo_b[near], hi_b[near] = -th - delta, -tl + delta
+            st = np.full(len(todo), _KEPT, np.int8)
+            st[d + r < lo_b] = _NEG
+            st[d - r > hi_b] = _POS
+            at = s0 + todo
+            state[at] = st
+            kept = st == _KEPT
+            if last:  # d_s only where the exact value is used: the nodes in the band
+                val[at[kept]] = d[kept] + surf.thickness_at(face[kept], close[kept])
+            else:
+                val[at[kept]] = d[kept]
+                close_all[at[kept]] = close[kept]
+        if last:
+            return _Band(node_ids=_lin(cand, dims), node_ds=val, node_state=state, levels=states)
         dense = np.zeros(tuple(nb), np.int8)
         dense[tuple(cand.T)] = state
         states.append((b, dense))
-        keep = cand[state == _KEPT]
-        keep_val = d[state == _KEPT]
+        kept = state == _KEPT
         m = b // sizes[li + 1]
-        off = np.stack(np.meshgrid(*[np.arange(m)] * 3, indexing="ij"), -1).reshape(-1, 3)
-        child = (keep[:, None, :] * m + off[None]).reshape(-1, 3)
-        parent_val = np.repeat(keep_val, len(off))
+        off = np.stack(np.meshgrid(*[np.arange(m, dtype=np.int32)] * 3, indexing="ij"), -1).reshape(-1, 3)
+        child = (cand[kept][:, None, :] * m + off[None]).reshape(-1, 3)
         inside = np.all(child * sizes[li + 1] < dims, axis=1)
-        cand, parent_val = child[inside], parent_val[inside]
+        cand = child[inside]
+        parent_val = np.repeat(val[kept], len(off))[inside]
+        parent_q = np.repeat(close_all[kept], len(off), axis=0)[inside]
         parent_r = r
+        del child, inside, close_all, val
     raise AssertionError("unreachable: the last level has single nodes")
 
 
@@ -574,33 +677,37 @@ def _sign_change_cells(band, g):
     dims, h = g.dims, g.cell_mm
     n_nodes = int(np.prod(dims))
     order = np.argsort(band.node_ids)
-    node_ids, node_ds, node_state = band.node_ids[order], band.node_ds[order], band.node_state[order]
-    core = node_state == _KEPT  # finite d within the band: every sign-change cell has such a corner
-    core_xyz = _unlin(node_ids[core], dims)
+    node_ids, node_state = band.node_ids[order], band.node_state[order]
+    core_xyz = _unlin(node_ids[node_state == _KEPT], dims)  # every sign-change cell has such a corner
     # cells are named by their lowest corner; dense marks instead of sorting (a byte per grid node)
     mark = np.zeros(n_nodes, bool)
     for off in _CORNER_OFFSETS:
         c = core_xyz - off
-        ok = np.all((c >= 0) & (c < dims - 1), axis=1)
+        ok = (c[:, 0] >= 0) & (c[:, 1] >= 0) & (c[:, 2] >= 0)
+        ok &= (c[:, 0] < dims[0] - 1) & (c[:, 1] < dims[1] - 1) & (c[:, 2] < dims[2] - 1)
         mark[_lin(c[ok], dims)] = True
+    del core_xyz
     cells = np.flatnonzero(mark)
     corners = cells[:, None] + _lin(_CORNER_OFFSETS, dims)[None, :]
+    del cells
     mark[:] = False
     mark[corners.ravel()] = True
     uniq = np.flatnonzero(mark)
     del mark
     inv = np.searchsorted(uniq, corners)
-    val = _node_values(uniq, node_ids, node_ds, node_state, band.levels, dims, h)
-    sgn = val < 0
-    mixed = sgn[inv].any(axis=1) & ~sgn[inv].all(axis=1)
+    del corners
+    val, exact = _node_values(uniq, node_ids, band.node_ds[order], node_state, band.levels, dims, h)
+    # mixed signs among a cell's eight corners: its eight sign bytes, read as one word, are neither all 0 nor
+    # all 1
+    word = np.ascontiguousarray((val < 0).view(np.uint8)[inv]).view(np.uint64).ravel()
+    mixed = (word != 0) & (word != np.uint64(0x0101010101010101))
     inv = inv[mixed]
     keep_node = np.zeros(len(uniq), bool)
     keep_node[inv.ravel()] = True
     used = np.flatnonzero(keep_node)
     ids = uniq[used]
-    return _Cells(node_ids=ids, points_mm=g.lo_mm + _unlin(ids, dims) * h, values=val[used],
-                  exact=_exact_mask(ids, node_ids, node_state), corners=(np.cumsum(keep_node) - 1)[inv],
-                  band_nodes=int(len(node_ids)))
+    return _Cells(node_ids=ids, points_mm=g.lo_mm + _unlin(ids, dims) * h, values=val[used], exact=exact[used],
+                  corners=(np.cumsum(keep_node) - 1)[inv], band_nodes=int(len(node_ids)))
 
 
 def _edge_roots(surf, g, cells, e2v, *, tol_cells):
@@ -608,7 +715,8 @@ def _edge_roots(surf, g, cells, e2v, *, tol_cells):
 
     Takes the :class:`WallSurface`, the :class:`_Grid`, the :class:`_Cells` and marching cubes' edge map
     (edge key lo | hi << 32 over the cells' nodes -> output vertex); returns the (N, 3) float vertices, mm,
-    found by Illinois false position to ``tol_cells`` cells and kept ``_NODE_CLEARANCE`` off the nodes.
+    found by Illinois false position to ``tol_cells`` cells and kept ``_NODE_CLEARANCE`` off the nodes, and
+    (N,) float, mm, the exact signed distance d at each vertex (each vertex is a point where d was evaluated).
     """
     gv, s_used = cells.points_mm, cells.values
     keys = np.fromiter(e2v.keys(), dtype=np.int64, count=len(e2v))
@@ -617,20 +725,24 @@ def _edge_roots(surf, g, cells, e2v, *, tol_cells):
     pa, pb = gv[ea], gv[eb]
     fa, fb = s_used[ea].copy(), s_used[eb].copy()
     need = ~cells.exact
-    # with walls over a cell, every point of a crossing edge lies inside the mesh: no sign test needed
-    if float(surf.t.min()) > _INSIDE_EDGE_WALL_CELLS * g.cell_mm:
-        f_edge = surf.shifted_inside
-    else:
-        def f_edge(p):
-            return surf.shifted(p)[1]
+    # with walls over a cell, every point of a crossing edge lies inside the mesh (an end has d < -t_min and
+    # the edge is shorter than t_min): no sign test needed
+    query = surf.inside_distance if float(surf.t.min()) > _INSIDE_EDGE_WALL_CELLS * g.cell_mm else surf.distance
+
+    def f_edge(p):
+        d, i, c = query(p)
+        return d + surf.thickness_at(i, c), d
+
     for ends, f in ((ea, fa), (eb, fb)):
         miss = need[ends]
         if miss.any():
-            f[miss] = f_edge(gv[ends[miss]])
-    s = _illinois(f_edge, pa, pb, fa, fb, tol=tol_cells)
+            f[miss] = f_edge(gv[ends[miss]])[0]
+    s, d_root = _illinois(f_edge, pa, pb, fa, fb, tol=tol_cells)
     verts = np.empty((len(vidx), 3))
     verts[vidx] = pa + s[:, None] * (pb - pa)
-    return verts
+    depth = np.empty(len(vidx))
+    depth[vidx] = d_root
+    return verts, depth
 
 
 def _assemble(surf, verts, faces):
@@ -649,16 +761,17 @@ def _assemble(surf, verts, faces):
     return result, inner, (_volume(surf.V, surf.F), vol_inner)
 
 
-def _report(surf, g, cells, inner, volumes, thin_report):
-    """The report's grid, size and volume figures (JSON-ready; mm, mm^3) before the checks."""
+def _report(surf, g, band_nodes, n_cells, inner, inner_edges, volumes, thin_report):
+    """The report's grid, size and volume figures (JSON-ready; mm, mm^3) before the checks; ``inner_edges``
+    is the inner shell's :class:`design.meshio.EdgeTable` (its components are the report's)."""
     vol_outer, vol_inner = volumes
     faces = inner.faces
-    n_components = int(igl.facet_components(np.ascontiguousarray(faces, dtype=np.int64))[0]) if len(faces) else 0
+    n_components = inner_edges.face_components(len(faces))
     return {
         "grid": g.grid, "cell_mm": g.cell_mm, "grid_dims": g.dims.tolist(),
         "thickness_mm": {"min": float(surf.t.min()), "max": float(surf.t.max())},
-        "distance_queries": int(surf.n_queries), "band_nodes": cells.band_nodes,
-        "sign_change_cells": int(len(cells.corners)),
+        "distance_queries": int(surf.n_queries), "band_nodes": band_nodes,
+        "sign_change_cells": n_cells,
         "outer_faces": int(len(surf.F)), "inner_faces": int(len(faces)),
         "inner_components": n_components,
         "volume_outer_mm3": vol_outer, "volume_material_mm3": vol_outer + vol_inner,
@@ -666,60 +779,61 @@ def _report(surf, g, cells, inner, volumes, thin_report):
     }
 
 
-def _volume(V, F):
-    """Signed volume enclosed by a closed triangle mesh (divergence theorem), mm^3."""
-    V = np.asarray(V, float)
-    F = np.asarray(F)
-    return float(np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6.0)
-
-
 def _lin(xyz, dims):
     return xyz[:, 0] + dims[0] * (xyz[:, 1] + dims[1] * xyz[:, 2])
 
 
 def _unlin(ids, dims):
-    x = ids % dims[0]
-    y = (ids // dims[0]) % dims[1]
-    z = ids // (dims[0] * dims[1])
+    q, x = np.divmod(ids, dims[0])
+    z, y = np.divmod(q, dims[1])
     return np.stack([x, y, z], axis=1)
 
 
-def _exact_mask(ids, node_ids, node_state):
-    pos = np.clip(np.searchsorted(node_ids, ids), 0, len(node_ids) - 1)
-    return (node_ids[pos] == ids) & (node_state[pos] == _KEPT)
-
-
 def _node_values(ids, node_ids, node_ds, node_state, states, dims, h):
-    """d_s at grid nodes: exact where evaluated, else a placeholder (+-h) of the known sign."""
+    """d_s at grid nodes ``ids`` (ascending): exact where evaluated, else a placeholder (+-h) of the known sign.
+
+    Nodes of the band (``node_ids``, ascending) take their own state: every coarse block above them was kept.
+    The others take the state of the first coarse level that decided them.  Returns the values (mm), each
+    whether each value is exact.
+    """
     out = np.full(len(ids), np.nan)
-    decided = np.zeros(len(ids), bool)
-    xyz = _unlin(ids, dims)
-    for b, dense in states:
-        st = dense[tuple((xyz // b).T)]
-        new = ~decided & ((st == _NEG) | (st == _POS))
-        out[new] = np.where(st[new] == _NEG, -h, h)
-        decided |= new
-    pos = np.clip(np.searchsorted(node_ids, ids), 0, len(node_ids) - 1)
-    hit = ~decided & (node_ids[pos] == ids)
+    pos = np.minimum(np.searchsorted(node_ids, ids), len(node_ids) - 1)
+    hit = node_ids[pos] == ids
     st = node_state[pos]
+    exact = hit & (st == _KEPT)
     out[hit & (st == _NEG)] = -h
     out[hit & (st == _POS)] = h
-    exact = hit & (st == _KEPT)
     out[exact] = node_ds[pos[exact]]
-    if np.isnan(out).any():  # cannot happen by construction: every node lies in a decided block
+    miss = np.flatnonzero(~hit)
+    xyz = _unlin(ids[miss], dims)
+    for b, dense in states:
+        stb = dense[xyz[:, 0] // b, xyz[:, 1] // b, xyz[:, 2] // b]
+        new = (stb == _NEG) | (stb == _POS)
+        out[miss[new]] = np.where(stb[new] == _NEG, -h, h)
+        miss, xyz = miss[~new], xyz[~new]
+    if len(miss):  # cannot happen by construction: every node lies in a decided block
         raise RuntimeError("internal error: grid node with no decided sign")
     # an exact zero would put a vertex on a node (degenerate triangles): nudge it to the positive side
     out[out == 0] = ZERO_NUDGE_REL * h
-    return out
+    return out, exact
 
 
 def _illinois(f, pa, pb, fa, fb, *, tol, max_iter=_ROOT_MAX_ITER):
-    """Root of d_s on segments pa->pb with f(pa) fa, f(pb) fb of opposite signs; returns s in (0, 1).
+    """Root of d_s on segments pa->pb with f(pa) fa, f(pb) fb of opposite signs.
 
     Illinois false position: the bracket always holds the root; a segment is done when the bracket is
     narrower than ``tol`` or the estimated distance to the root, |f(x)| / |secant slope|, is under ``tol``
-    (both in units of the segment length).
+    (both in units of the segment length).  ``f(p)`` returns (d_s, d) at (K, 3) points.
+
+    Returns
+    -------
+    s : (N,) float
+        In [``_NODE_CLEARANCE``, 1 - ``_NODE_CLEARANCE``]; the point ``pa + s (pb - pa)`` is the last one
+        evaluated (or evaluated again after the clearance moved it).
+    d_mm : (N,) float, mm
+        d (the second value of ``f``) at that point.
     """
+    d_last = np.full(len(pa), np.nan)
     a = np.zeros(len(pa))
     b = np.ones(len(pa))
     fa, fb = fa.copy(), fb.copy()
@@ -736,7 +850,7 @@ def _illinois(f, pa, pb, fa, fb, *, tol, max_iter=_ROOT_MAX_ITER):
         # keep strictly inside the bracket; fall back to bisection when false position stalls
         x = np.where((x <= a[idx]) | (x >= b[idx]), 0.5 * (a[idx] + b[idx]), x)
         p = pa[idx] + x[:, None] * (pb[idx] - pa[idx])
-        fx = f(p)
+        fx, d_last[idx] = f(p)
         s[idx] = x
         left = np.sign(fx) == np.sign(fa[idx])
         # Illinois: halve the stale end's value when the same end is kept twice
@@ -750,16 +864,23 @@ def _illinois(f, pa, pb, fa, fb, *, tol, max_iter=_ROOT_MAX_ITER):
         side[ir] = -1
         done = (b[idx] - a[idx] < tol) | (np.abs(fx) < tol * slope)
         active[idx[done]] = False
-    return np.clip(s, _NODE_CLEARANCE, 1 - _NODE_CLEARANCE)
+    clipped = np.clip(s, _NODE_CLEARANCE, 1 - _NODE_CLEARANCE)
+    moved = np.flatnonzero(clipped != s)
+    if len(moved):  # the vertex is where d is known: evaluate again where the clearance moved it
+        d_last[moved] = f(pa[moved] + clipped[moved, None] * (pb[moved] - pa[moved]))[1]
+    return clipped, d_last
 
 
 def check_hollow(result: HollowResult, surface: WallSurface, *, sample_points=20000, seed=0) -> dict:
     """The checks ``hollow(check=True)`` runs, on a result made with ``check=False``.
 
+    Everything is computed again from ``result`` and ``surface`` (the thinnest wall too, which ``hollow``
+    takes from its root-finding).
+
     Parameters
     ----------
     result : HollowResult
-        From :func:`hollow` (its report gives the cell size).
+        From :func:`hollow` (its report gives the grid: ``cell_mm``, ``grid_dims``).
     surface : WallSurface
         The outer surface and wall field it was hollowed with (:func:`wall_surface`).
     sample_points : int
@@ -771,9 +892,10 @@ def check_hollow(result: HollowResult, surface: WallSurface, *, sample_points=20
     -------
     dict
         What ``hollow`` adds to its report: ``watertight``, ``winding_consistent``, ``inner_watertight``,
-        ``degenerate_faces``, ``self_intersections`` (and the first face pairs), ``inner_volume_mm3``, and
-        with an inner surface ``min_wall_mm``, ``min_wall_cells``, ``shells_touch`` and ``wall_error``
-        (signed mean, median, p95, max of |achieved - asked| wall, mm and cells).
+        ``degenerate_faces``, ``self_intersections`` (and the first face pairs, and
+        ``self_intersection_test``: ``"cells"`` or ``"whole mesh"``), ``inner_volume_mm3``, and with an inner
+        surface ``min_wall_mm``, ``min_wall_cells``, ``shells_touch`` and ``wall_error`` (signed mean, median,
+        p95, max of |achieved - asked| wall, mm and cells).
 
     Examples
     --------
@@ -784,39 +906,89 @@ def check_hollow(result: HollowResult, surface: WallSurface, *, sample_points=20
     >>> rep["watertight"], rep["self_intersections"], rep["wall_error"]["max_cells"] < 0.5
     (True, 0, True)
     """
-    return _check(result.mesh, result.inner, surface, result.report["cell_mm"], sample_points, seed)
+    rep = result.report
+    g = None
+    if "grid_dims" in rep and len(surface.V):
+        # the grid exactly as _setup lays it out (node coordinates are compared bit for bit)
+        g = _Grid(grid=int(rep.get("grid", 0)), lo_mm=surface.V.min(axis=0), cell_mm=float(rep["cell_mm"]),
+                  dims=np.asarray(rep["grid_dims"], dtype=np.int64), longest_mm=float(np.ptp(surface.V, axis=0).max()))
+    return _check(result.mesh, result.inner, surface, g if g is not None else float(rep["cell_mm"]), sample_points,
+                  seed)
 
 
-def _check(result, inner, surf, h, n_samples, seed):
-    """The output checks: takes the closed result mesh, the inner mesh, the :class:`WallSurface`, the cell
-    h (mm), the number of wall samples and their seed; returns the report entries (see :func:`check_hollow`)."""
-    import igl.predicates
+def _check(result, inner, surf, grid, n_samples, seed, *, inner_depth_mm=None, inner_edges=None, timings=None):
+    """The output checks (see :func:`check_hollow`).
 
-    V = np.ascontiguousarray(result.vertices)
+    Takes the closed result mesh, the inner mesh, the :class:`WallSurface`, the :class:`_Grid` (or only the
+    cell h in mm: then self-intersections are tested over the whole mesh), the number of wall samples and
+    their seed; from :func:`hollow` also d at the inner vertices (N,) mm, the inner shell's edge table and
+    the timings dict (``checks_*`` stages are added).  Returns the report entries.
+    """
+    tm = timings if timings is not None else {}
+    g = grid if isinstance(grid, _Grid) else None
+    h = g.cell_mm if g is not None else float(grid)
+    t0 = time.perf_counter()
+    V = np.ascontiguousarray(result.vertices, dtype=float)
     F = np.ascontiguousarray(result.faces, dtype=np.int64)
-    _, pairs, _ = igl.predicates.find_self_intersections(V, F)
-    scale = float(np.ptp(V, axis=0).max())
-    area2 = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    Vi = np.ascontiguousarray(inner.vertices, dtype=float)
+    Fi = np.ascontiguousarray(inner.faces, dtype=np.int64)
+    split = _split_outer(V, F, surf)  # the result's inner part, when laid out as hollow makes it
+    same = split is not None and np.array_equal(split[0], Vi) and np.array_equal(split[1], Fi)
+    if inner_edges is None:
+        inner_edges = edge_table(Fi)
+    if split is not None:  # outer and inner part share no vertex: the edges of one are not the other's
+        outer_edges = edge_table(surf.F)
+        part_edges = inner_edges if same else edge_table(split[1])
+        if len(split[1]):
+            watertight = outer_edges.watertight and part_edges.watertight
+            winding = outer_edges.winding_consistent and part_edges.winding_consistent
+        else:
+            watertight, winding = outer_edges.watertight, outer_edges.winding_consistent
+    else:
+        all_edges = edge_table(F)
+        watertight, winding = all_edges.watertight, all_edges.winding_consistent
+    scale = float(np.ptp(V, axis=0).max()) if len(V) else 0.0
+    area2 = _double_areas(V, F)
+    tm["checks_edges"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    # d at the inner vertices: the thinnest wall, and which inner faces may reach the outer surface
+    if inner_depth_mm is not None and len(inner_depth_mm) == len(Vi):
+        dv = np.asarray(inner_depth_mm, dtype=float)
+    else:
+        dv = surf.distance(Vi)[0] if len(Vi) else np.zeros(0)
+    part_depth = None
+    if split is not None:
+        part_depth = dv if same else (surf.distance(split[0])[0] if len(split[0]) else np.zeros(0))
+    tm["checks_depth"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    pairs, method = _self_intersections(V, F, surf, split, g, part_depth,
+                                        part_edges if split is not None else None)
+    tm["checks_self_intersections"] = time.perf_counter() - t0
+
     rep = {
         "degenerate_faces": int((area2 <= DEGENERATE_AREA_REL * scale * scale).sum()),
-        "watertight": bool(result.is_watertight),
-        "winding_consistent": bool(result.is_winding_consistent),
-        "inner_watertight": bool(inner.is_watertight),
+        "watertight": bool(watertight),
+        "winding_consistent": bool(winding),
+        "inner_watertight": bool(inner_edges.watertight),
         "self_intersections": int(len(pairs)),
         "self_intersection_face_pairs": pairs[:5].tolist(),
-        "inner_volume_mm3": float(_volume(inner.vertices, inner.faces)),
+        "self_intersection_test": method,
+        "inner_volume_mm3": float(_volume(Vi, Fi)),
     }
-    if len(inner.faces):
+    if len(Fi):
+        t0 = time.perf_counter()
+        area = 0.5 * (area2[len(surf.F):] if same else _double_areas(Vi, Fi))
         rng = np.random.default_rng(seed)
-        fi = rng.choice(len(inner.faces), size=n_samples, p=inner.area_faces / inner.area)
+        fi = rng.choice(len(Fi), size=n_samples, p=area / area.sum())
         w = rng.dirichlet(np.ones(3), size=n_samples)
-        tri = inner.vertices[inner.faces[fi]]
+        tri = Vi[Fi[fi]]
         pts = np.einsum("ij,ijk->ik", w, tri)
         d, i, c = surf.distance(pts)
         err = -d - surf.thickness_at(i, c)
         a = np.abs(err)
         # the shells must not touch: the thinnest achieved wall, over every inner vertex and the samples
-        dv, _, _ = surf.distance(inner.vertices)
         min_wall = float(min((-dv).min(), (-d).min()))
         rep["min_wall_mm"] = min_wall
         rep["min_wall_cells"] = min_wall / h
@@ -827,7 +999,261 @@ def _check(result, inner, surf, h, n_samples, seed):
             "max_mm": float(a.max()), "median_cells": float(np.median(a) / h),
             "p95_cells": float(np.percentile(a, 95) / h), "max_cells": float(a.max() / h),
         }
+        tm["checks_wall"] = time.perf_counter() - t0
     return rep
+
+
+def _double_areas(V, F, *, chunk=1 << 20):
+    """Twice the area of each face, (M,) float, in batches (the cross products of a whole fine mesh at once
+    would be several of its size in temporaries)."""
+    out = np.empty(len(F))
+    for s in range(0, len(F), chunk):
+        f = F[s:s + chunk]
+        a = V[f[:, 0]]
+        out[s:s + chunk] = np.linalg.norm(np.cross(V[f[:, 1]] - a, V[f[:, 2]] - a), axis=1)
+    return out
+
+
+def _split_outer(V, F, surf):
+    """The inner part of a result laid out as :func:`_assemble` makes it, or None.
+
+    That layout is: the outer surface's vertices and faces first, bit for bit, then faces on the other
+    vertices only.  Returns (vertices (N, 3) mm, faces (M, 3) renumbered from 0).
+    """
+    nv, nf = len(surf.V), len(surf.F)
+    if len(V) < nv or len(F) < nf or not np.array_equal(V[:nv], surf.V) or not np.array_equal(F[:nf], surf.F):
+        return None
+    Fp = F[nf:] - nv
+    if len(Fp) and Fp.min() < 0:
+        return None
+    return V[nv:], Fp
+
+
+def _sorted_pairs(*parts):
+    """Face pairs from several tests as one (K, 2) int64 array: each row (low, high), rows unique, sorted."""
+    rows = [np.asarray(p, dtype=np.int64).reshape(-1, 2) for p in parts]
+    rows = np.concatenate(rows) if rows else np.zeros((0, 2), np.int64)
+    if not len(rows):
+        return rows
+    return np.unique(np.sort(rows, axis=1), axis=0)
+
+
+def _self_intersections(V, F, surf, split, g, part_depth, part_edges):
+    """Every intersecting face pair of the result mesh (V, F), exactly; returns (pairs (K, 2), method).
+
+    By cells (:func:`_pairs_by_cells`) when the result is laid out as :func:`hollow` makes it on grid ``g``
+    and its inner part is regular (three distinct corners per face, no edge in more than two faces, every
+    shared edge used once each way: ``part_edges`` tells), else libigl's exact test over the whole mesh.
+    """
+    import igl.predicates
+
+    regular = split is not None and len(split[1]) and part_edges.winding_consistent and part_edges.counts.max() <= 2
+    if regular:
+        Fp = split[1]
+        regular = not np.any((Fp[:, 0] == Fp[:, 1]) | (Fp[:, 1] == Fp[:, 2]) | (Fp[:, 0] == Fp[:, 2]))
+    if regular and g is not None:
+        layout = _grid_layout(split[0], split[1], g)
+        if layout is not None:
+            return _pairs_by_cells(split[0], split[1], layout, surf, part_depth, g), "cells"
+    _, pairs, _ = igl.predicates.find_self_intersections(V, F)
+    return _sorted_pairs(pairs), "whole mesh"
+
+
+def _grid_layout(Vp, Fp, g):
+    """Where each inner vertex and face lies on the grid, when the shell is laid out as marching cubes lays
+    it out; else None.
+
+    That layout is: every vertex inside a grid edge (its other two coordinates equal to grid node
+    coordinates, bit for bit as :func:`_setup` places the nodes; ``_CELL_TEST_MARGIN`` cells off its ends), no
+    two vertices on one edge, and the three vertices of every face on the edges of exactly one cell.  Then
+    each face lies in that cell's closed box.
+
+    Returns
+    -------
+    axis : (N,) int8
+        The axis of each vertex's grid edge.
+    node : (N, 3) int32
+        Per axis, the index of the grid plane holding the vertex, or along its edge the edge's lower node.
+    cell : (M, 3) int32
+        Each face's cell (its lowest node).
+    """
+    lo, h, dims = g.lo_mm, g.cell_mm, np.asarray(g.dims, dtype=np.int64)
+    n = len(Vp)
+    if n == 0 or len(Fp) == 0 or Fp.max() >= n or np.any(dims < 2) or not np.all(np.isfinite(Vp)):
+        return None
+    node = np.empty((n, 3), np.int32)  # grids stay far below 2^31 nodes a side
+    on = np.empty((n, 3), bool)
+    inside = np.empty((n, 3), bool)
+    for a in range(3):
+        X = lo[a] + np.arange(dims[a]) * h  # node coordinates exactly as hollow computes them
+        x = Vp[:, a]
+        q = (x - lo[a]) / h
+        i = np.clip(np.rint(q), 0, dims[a] - 1).astype(np.int64)
+        on[:, a] = X[i] == x
+        k = np.clip(np.floor(q), 0, dims[a] - 2).astype(np.int64)
+        # the rounded quotient may land one interval off next to a node: step to the one holding x
+        k = np.where((x <= X[k]) & (k > 0), k - 1, np.where((x >= X[k + 1]) & (k < dims[a] - 2), k + 1, k))
+        margin = _CELL_TEST_MARGIN * h
+        inside[:, a] = (X[k] + margin < x) & (x < X[k + 1] - margin)
+        node[:, a] = np.where(on[:, a], i, k)
+    axis = np.argmin(on, axis=1).astype(np.int8)
+    if not (np.all(on.sum(axis=1) == 2) and np.all(inside[np.arange(n), axis])):
+        return None
+    edge_id = np.sort(_lin(node, dims) * 3 + axis)
+    if np.any(edge_id[1:] == edge_id[:-1]):
+        return None
+    # a vertex on a grid plane lies in the cells on both sides of it; along its edge, in one
+    low = node - on.astype(np.int32)
+    lows = np.maximum(np.maximum(low[Fp[:, 0]], low[Fp[:, 1]]), low[Fp[:, 2]])
+    highs = np.minimum(np.minimum(node[Fp[:, 0]], node[Fp[:, 1]]), node[Fp[:, 2]])
+    if not (np.array_equal(lows, highs) and np.all(lows >= 0) and np.all(lows <= dims - 2)):
+        return None
+    return axis, node, lows
+
+
+def _pairs_by_cells(Vp, Fp, layout, surf, part_depth, g):
+    """The intersecting face pairs of outer surface + inner part, with the inner part on the grid.
+
+    Exact by these facts (see the module docstring): each inner face lies in its cell's closed box; faces
+    in cells that share no point are disjoint; faces of two cells that share only a grid edge or corner meet
+    only in a vertex on that edge, which is then a shared vertex (one vertex per edge, none on the nodes);
+    faces of two cells that share a grid face meet only in that face, where each one's trace is its edge
+    lying in it (a chord between two of the square's sides) or a shared vertex, and two chords with no
+    common end cross exactly when both join opposite sides.  Returns the pairs as :func:`_sorted_pairs`,
+    faces numbered as in the result mesh (outer faces first).
+    """
+    import igl.predicates
+
+    axis, node, cell = layout
+    nf = len(surf.F)
+    found = []
+    # the outer surface with itself (libigl, exact predicates; remembered from loading the same mesh)
+    found.append(self_intersection_pairs(surf.V, surf.F))
+    # outer against inner: only inner faces not proven strictly inside by a vertex deeper than their size,
+    # which is at most the diagonal of their cell's box
+    depth = -part_depth
+    deepest = np.maximum(np.maximum(depth[Fp[:, 0]], depth[Fp[:, 1]]), depth[Fp[:, 2]])
+    near = np.flatnonzero(~(deepest > _SQRT3 * g.cell_mm * (1 + _CLEAR_MARGIN_REL)))
+    if len(near):
+        _, p, _ = igl.predicates.find_intersections(surf.V, surf.F, Vp, np.ascontiguousarray(Fp[near]))
+        if len(p):
+            found.append(np.column_stack([p[:, 0], nf + near[p[:, 1]]]))
+    # inner faces of one cell, pair by pair (a cell holds a few: one polygon of marching cubes, fanned)
+    dims = np.asarray(g.dims, dtype=np.int64)
+    unsure = _same_cell_pairs(Vp, Fp, cell, dims, g.cell_mm)
+    if len(unsure):  # libigl's exact test on the faces of the few pairs the filters leave open
+        sub = np.unique(unsure)
+        _, p, _ = igl.predicates.find_self_intersections(Vp, np.ascontiguousarray(Fp[sub]))
+        if len(p):
+            found.append(nf + sub[p])
+    # faces of two cells across a grid face
+    cross = _crossing_chords(Fp, axis, node, cell, dims)
+    if len(cross):
+        found.append(nf + cross)
+    return _sorted_pairs(*found)
+
+
+def _same_cell_pairs(Vp, Fp, cell, dims, h):
+    """The pairs among the faces of each cell that libigl's test must look at, (J, 2) int64.
+
+    The inner part is regular (see :func:`_self_intersections`).  Two faces with a common edge lie in two
+    planes, meeting only on that edge, when the one's third corner lies off the other's plane; two faces with
+    one or no common vertex are apart (beyond that vertex) when the other's remaining corners lie strictly on
+    one side of one's plane.  A pair settled only by less than ``_CELL_TEST_MARGIN`` cells is left open.
+    """
+    cid = _lin(cell, dims - 1)
+    order = np.argsort(cid, kind="stable")  # ascending face ids within a cell
+    cs = cid[order]
+    new = np.ones(len(cs), bool)
+    new[1:] = cs[1:] != cs[:-1]
+    starts = np.flatnonzero(new)
+    counts = np.diff(np.append(starts, len(cs)))
+    f1s, f2s = [], []
+    for c in np.unique(counts[counts >= 2]):
+        st = starts[counts == c]
+        for i in range(c):
+            for j in range(i + 1, c):
+                f1s.append(order[st + i])
+                f2s.append(order[st + j])
+    if not f1s:
+        return np.zeros((0, 2), np.int64)
+    f1, f2 = np.concatenate(f1s), np.concatenate(f2s)
+    margin = _CELL_TEST_MARGIN * h
+    A, B = Fp[f1], Fp[f2]
+    # the plane of each face: a unit normal and a point (float: the margin is far above its rounding)
+    a0 = Vp[Fp[:, 0]]
+    n = np.cross(Vp[Fp[:, 1]] - a0, Vp[Fp[:, 2]] - a0)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), NORM_FLOOR)
+    shared_b = (B[:, :, None] == A[:, None, :]).any(axis=2)  # B's corners that are A's
+    shared_a = (A[:, :, None] == B[:, None, :]).any(axis=2)
+    one_sided = np.zeros(len(f1), bool)
+    for Q, sh, fp in ((B, shared_b, f1), (A, shared_a, f2)):
+        # the other face's corners not shared with this one, each by how far off this one's plane
+        dist = np.stack([np.einsum("ij,ij->i", n[fp], Vp[Q[:, k]] - a0[fp]) for k in range(3)], axis=1)
+        pos = np.where(sh, True, dist > margin).all(axis=1)
+        neg = np.where(sh, True, dist < -margin).all(axis=1)
+        one_sided |= pos | neg
+    # a common edge: off the plane (one_sided) means two planes through it; else (coplanar, or nearly) open;
+    # the same three corners (a face and its reverse) always open
+    open_ = ~one_sided | shared_a.all(axis=1)
+    return np.column_stack([f1[open_], f2[open_]])
+
+
+def _crossing_chords(Fp, axis, node, cell, dims):
+    """Pairs of inner faces (K, 2), in face-adjacent cells, whose edges in the common grid face cross.
+
+    A face edge lies in a face of its cell when both ends lie on one grid plane of the cell that is along
+    neither end's grid edge; its ends then lie inside two of that square's four sides (each side is one grid
+    edge, holding at most one vertex).  Two such chords from the two cells with no common end have four
+    distinct sides, so they cross exactly when each joins opposite sides, that is when both ends of each lie
+    on parallel grid edges.  Only those chords are paired.
+    """
+    ax = axis[Fp]
+    face, j = np.nonzero(ax == ax[:, [1, 2, 0]])  # face edges with both ends on parallel grid edges
+    v1, v2 = Fp[face, j], Fp[face, (j + 1) % 3]
+    eq = node[v1] == node[v2]
+    # along the edges' axis both ends have the cell's index; a chord has one more axis in common (a grid
+    # plane of the cell), a diagonal of the cell none (two would be one grid edge: never, or one vertex)
+    chord = eq.sum(axis=1) == 2
+    face, j, v1, v2, eq = face[chord], j[chord], v1[chord], v2[chord], eq[chord]
+    if not len(face):
+        return np.zeros((0, 2), np.int64)
+    r = np.arange(len(face))
+    eq[r, ax[face, j]] = False
+    b = np.argmax(eq, axis=1)
+    plane = node[v1, b].astype(np.int64)
+    fn = cell[face].astype(np.int64)
+    above = (plane == fn[r, b]).astype(np.int8)  # the chord lies in the cell's low plane: the cell is above it
+    fn[r, b] = plane  # the grid face's node: the plane along b, the cell's indices along the others
+    fkey = _lin(fn, dims) * 3 + b
+    order = np.lexsort((above, fkey))
+    fk, ab = fkey[order], above[order]
+    new = np.ones(len(fk), bool)
+    new[1:] = fk[1:] != fk[:-1]
+    starts = np.flatnonzero(new)
+    counts = np.diff(np.append(starts, len(fk)))
+    n_above = np.add.reduceat(ab.astype(np.int64), starts)
+    n_below = counts - n_above
+    both = np.flatnonzero((n_below > 0) & (n_above > 0))
+    if not len(both):
+        return np.zeros((0, 2), np.int64)
+    # every chord from below paired with every chord from above in the same grid face
+    lo_idx = _ranges(starts[both], n_below[both])
+    per = np.repeat(n_above[both], n_below[both])
+    i0 = order[np.repeat(lo_idx, per)]
+    i1 = order[_ranges(np.repeat(starts[both] + n_below[both], n_below[both]), per)]
+    common = (v1[i0] == v1[i1]) | (v1[i0] == v2[i1]) | (v2[i0] == v1[i1]) | (v2[i0] == v2[i1])
+    return np.column_stack([face[i0[~common]], face[i1[~common]]])
+
+
+def _ranges(starts, lengths):
+    """Concatenated ``arange(s, s + n)`` for each start s and length n, (sum n,) int64."""
+    lengths = np.asarray(lengths, dtype=np.int64)
+    total = int(lengths.sum())
+    if total == 0:
+        return np.zeros(0, np.int64)
+    offs = np.repeat(np.cumsum(lengths) - lengths, lengths)
+    return np.repeat(np.asarray(starts, dtype=np.int64), lengths) + (np.arange(total) - offs)
 
 
 def capped_cylinder(*, diameter_mm, length_mm, rings=101, segments=96) -> trimesh.Trimesh:

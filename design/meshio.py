@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import logging
 import struct
+from collections import OrderedDict
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +58,102 @@ def _merge_exact(mesh):
     return trimesh.Trimesh(uniq, inv.reshape(-1)[mesh.faces], process=False), n
 
 
+@dataclass(frozen=True)
+class EdgeTable:
+    """The face corners' edges of a triangle mesh, grouped by undirected edge (one sort of integer keys).
+
+    Edge ``e = 3 f + j`` runs from ``F[f, j]`` to ``F[f, (j + 1) % 3]`` (trimesh's ``edges`` order).
+
+    Attributes
+    ----------
+    order : (3M,) int64
+        Directed edge ids sorted by undirected edge (ties by direction: low -> high first).
+    starts : (E,) int64
+        Where each undirected edge's run starts in ``order``.
+    counts : (E,) int64
+        Faces on each undirected edge (2 on a closed manifold).
+    forward : (3M,) bool
+        Per entry of ``order``: the edge runs from its lower to its higher vertex id.
+    degenerate : (3M,) bool
+        Per entry of ``order``: both ends are the same vertex.
+    """
+
+    order: np.ndarray
+    starts: np.ndarray
+    counts: np.ndarray
+    forward: np.ndarray
+    degenerate: np.ndarray
+
+    @property
+    def watertight(self) -> bool:
+        """Every edge in exactly two faces (trimesh's ``is_watertight``; False for no faces)."""
+        return bool(len(self.counts)) and bool(np.all(self.counts == 2))
+
+    @property
+    def winding_consistent(self) -> bool:
+        """Every edge shared by exactly two faces is used once in each direction (trimesh's
+        ``is_winding_consistent``, which looks only at those edges; False for no faces)."""
+        if not len(self.counts):
+            return False
+        pair = self.starts[self.counts == 2]
+        # sorted by direction within a run: a reversed pair is (forward, backward); (a, a) edges pass
+        ok = (self.forward[pair] & ~self.forward[pair + 1]) | self.degenerate[pair]
+        return bool(np.all(ok))
+
+    def face_components(self, n_faces: int) -> int:
+        """Connected components of faces joined across shared edges (igl's ``facet_components``)."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        if n_faces == 0:
+            return 0
+        # every face on an edge is joined to the first face on it: the same components as all pairs
+        group = np.repeat(np.arange(len(self.counts)), self.counts)
+        first = (self.order[self.starts] // 3)[group]
+        other = self.order // 3
+        graph = coo_matrix((np.ones(len(other), np.int8), (first, other)), shape=(n_faces, n_faces))
+        return int(connected_components(graph, directed=False)[0])
+
+
+def edge_table(faces) -> EdgeTable:
+    """Group the edges of ``faces`` (M, 3) int by undirected edge; see :class:`EdgeTable`.
+
+    One sort of int64 keys (low id, high id, direction), instead of row hashing or ``np.unique`` on rows.
+
+    Examples
+    --------
+    >>> import trimesh
+    >>> t = edge_table(trimesh.creation.box().faces)
+    >>> t.watertight, t.winding_consistent, t.face_components(12)
+    (True, True, 1)
+    """
+    F = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    a = F.ravel()
+    b = F[:, [1, 2, 0]].ravel()
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    n = int(hi.max()) + 1 if len(hi) else 1
+    if n > 2**30:
+        raise MeshError(f"too many vertices for the edge table ({n})")
+    # (lo, hi, backward) in one key; lo * n + hi < 2^60 for n <= 2^30
+    key = (lo * n + hi) * 2 + (a > b)
+    order = np.argsort(key, kind="stable")
+    ks = key[order] >> 1
+    new = np.ones(len(ks), bool)
+    new[1:] = ks[1:] != ks[:-1]
+    starts = np.flatnonzero(new)
+    counts = np.diff(np.append(starts, len(ks)))
+    return EdgeTable(order=order, starts=starts, counts=counts, forward=(a < b)[order], degenerate=(a == b)[order])
+
+
+def volume(vertices, faces) -> float:
+    """Signed volume enclosed by a closed triangle mesh (divergence theorem), in the vertices' unit cubed."""
+    V = np.asarray(vertices, dtype=float)
+    F = np.asarray(faces)
+    if len(F) == 0:
+        return 0.0
+    return float(np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6.0)
+
+
 def inspect_mesh(mesh, *, max_ids=5) -> dict:
     """Every check on a mesh, as a dict of problem -> details (empty when the mesh is fine).
 
@@ -78,8 +176,6 @@ def inspect_mesh(mesh, *, max_ids=5) -> dict:
     >>> sorted(inspect_mesh(open_box))
     ['not_watertight']
     """
-    import igl.predicates
-
     problems = {}
     F = np.asarray(mesh.faces, dtype=np.int64)
     V = np.asarray(mesh.vertices, dtype=float)
@@ -95,32 +191,74 @@ def inspect_mesh(mesh, *, max_ids=5) -> dict:
     if len(degenerate):
         problems["degenerate_faces"] = {"count": int(len(degenerate)), "face_ids": degenerate[:max_ids].tolist()}
     # edges: each undirected edge must be used by exactly two faces, once in each direction
-    directed = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    face_of = np.tile(np.arange(len(F)), 3)
-    und = np.sort(directed, axis=1)
-    _, inv, counts = np.unique(und, axis=0, return_inverse=True, return_counts=True)
-    inv = inv.reshape(-1)
-    bad_edge = counts[inv] != 2
+    et = edge_table(F)
+    per_entry = np.repeat(et.counts, et.counts)
+    bad_edge = per_entry != 2
     if bad_edge.any():
-        faces_bad = np.unique(face_of[bad_edge])
+        faces_bad = np.unique(et.order[bad_edge] // 3)
         problems["not_watertight"] = {
-            "boundary_edges": int((counts == 1).sum()), "non_manifold_edges": int((counts > 2).sum()),
+            "boundary_edges": int((et.counts == 1).sum()), "non_manifold_edges": int((et.counts > 2).sum()),
             "face_ids": faces_bad[:max_ids].tolist()}
-    _, dcounts = np.unique(directed, axis=0, return_counts=True)
+    # the same directed edge twice: the faces on it disagree about orientation.  Within a run the entries
+    # are sorted low -> high first, so the directed edges are the runs of equal (edge, direction).
+    direction = et.forward & ~et.degenerate
+    new = np.ones(len(direction), bool)
+    new[1:] = direction[1:] != direction[:-1]
+    new[et.starts] = True
+    dstarts = np.flatnonzero(new)
+    dcounts = np.diff(np.append(dstarts, len(direction)))
     if (dcounts > 1).any():
-        # the same directed edge twice: the two faces on it disagree about orientation
-        dup = {tuple(e) for e in np.unique(directed, axis=0)[dcounts > 1][:1000]}
-        faces_bad = np.unique([face_of[i] for i, e in enumerate(map(tuple, directed)) if e in dup][:1000])
+        dup = np.repeat(dcounts > 1, dcounts)
+        faces_bad = np.unique(et.order[dup] // 3)
         problems["inconsistent_orientation"] = {"edges": int((dcounts > 1).sum()),
                                                 "face_ids": faces_bad[:max_ids].tolist()}
     if "not_watertight" not in problems and "inconsistent_orientation" not in problems:
-        vol = float(trimesh.Trimesh(V, F, process=False).volume)
+        vol = volume(V, F)
         if vol < 0:
             problems["inside_out"] = {"volume_mm3": vol, "message": "all normals point inward"}
-    _, pairs, _ = igl.predicates.find_self_intersections(np.ascontiguousarray(V), np.ascontiguousarray(F))
+    pairs = self_intersection_pairs(V, F)
     if len(pairs):
         problems["self_intersections"] = {"face_pairs": int(len(pairs)), "examples": pairs[:max_ids].tolist()}
     return problems
+
+
+#: Results of :func:`self_intersection_pairs` kept, by content: the mesh checked on loading is tested again
+#: as the outer surface of its hollowed result.
+_PAIRS_MEMO: OrderedDict = OrderedDict()
+_PAIRS_MEMO_SIZE = 4
+
+
+def self_intersection_pairs(vertices, faces) -> np.ndarray:
+    """Every self-intersecting face pair (libigl's exact predicates), (K, 2) int64 rows (low, high), sorted.
+
+    The last few answers are remembered by a hash of the arrays' bytes, so the same mesh is not tested twice
+    in one process (the same bytes give the same answer).
+
+    Examples
+    --------
+    >>> import trimesh
+    >>> box = trimesh.creation.box()
+    >>> self_intersection_pairs(box.vertices, box.faces).shape
+    (0, 2)
+    """
+    import hashlib
+
+    import igl.predicates
+
+    V = np.ascontiguousarray(vertices, dtype=float)
+    F = np.ascontiguousarray(faces, dtype=np.int64)
+    key = hashlib.blake2b(repr((V.shape, F.shape)).encode() + V.tobytes() + F.tobytes(), digest_size=20).digest()
+    hit = _PAIRS_MEMO.get(key)
+    if hit is not None:
+        return hit.copy()
+    _, pairs, _ = igl.predicates.find_self_intersections(V, F)
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if len(pairs):  # igl's order depends on its threads
+        pairs = np.unique(np.sort(pairs, axis=1), axis=0)
+    _PAIRS_MEMO[key] = pairs
+    while len(_PAIRS_MEMO) > _PAIRS_MEMO_SIZE:
+        _PAIRS_MEMO.popitem(last=False)
+    return pairs.copy()
 
 
 def _describe(problems) -> str:
@@ -362,6 +500,7 @@ def load_mesh(path, *, scale_to=None, repair=False, max_triangles=DEFAULT_MAX_TR
             raise MeshError(f"--scale-to must be > 0 mm, got {scale_to}")
         scale = float(scale_to) / float(mesh.extents.max())
         mesh = trimesh.Trimesh(mesh.vertices * scale, mesh.faces, process=False)
-    report.update(scale=scale, vertices=int(len(mesh.vertices)), faces=int(len(mesh.faces)),
-                  extents_mm=mesh.extents.tolist(), volume_mm3=float(mesh.volume))
+    V = np.asarray(mesh.vertices)
+    report.update(scale=scale, vertices=int(len(V)), faces=int(len(mesh.faces)),
+                  extents_mm=np.ptp(V, axis=0).tolist(), volume_mm3=volume(V, mesh.faces))
     return mesh, report
