@@ -1,6 +1,14 @@
 """Thickness models: the cross-validated comparison table over simulated campaigns, and query speed.
 
     nice python benchmarks/learn.py [--seeds 5] [--methods elastica,paper-esn]
+    nice python benchmarks/learn.py --auto [--seed 0] [--pool 2] [--cli]
+
+``--auto``: what ``bendlab train CAMPAIGN --method auto`` spends in training, on one simulated 45-tube campaign,
+in one run: every fold refitted from scratch (``loo="refit"``, the way it was done before each method had its
+own leave-one-out) against the default (``loo="fast"``), serial, and with ``--pool N`` also through a process
+pool of N workers; the ratio, the method each picks, and per method how far the fast leave-one-out predictions
+are from the refits' (max |t_hat| difference, mm; max relative forward-M difference) and the score each gives.
+``--cli`` also times the whole ``bendlab train ... --method auto`` process on that campaign (as a CSV export).
 
 For each seed a 45-tube campaign is simulated from the physics (design.models.synthetic: SLS material
 E0 15 MPa, E_inf 10 MPa, tau 4 s, photo 3 s into a 0.373 N hold on 90 mm; noise phi 0.2 deg, deflection
@@ -13,13 +21,24 @@ elastica as the baseline, for design queries (reachable (D, M)) and for random (
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
+import tempfile
 import time
 import warnings
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
-import numpy as np
+# run as a script, this folder comes first on sys.path and its dataset.py would shadow the dataset package
+# that design.models.synthetic imports: put the repository root there instead
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [str(_HERE.parent)] + [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
-from design.models import METHODS, compare, simulate_campaign, train
-from design.models.validation import design_queries
+import numpy as np  # noqa: E402
+
+from design.models import METHODS, compare, simulate_campaign, train, train_with_results  # noqa: E402
+from design.models.validation import design_queries  # noqa: E402
 
 BUDGET_MS = 50.0
 COLUMNS = [
@@ -43,11 +62,74 @@ def _time_queries(model, d, m, repeats=5):
     return 1e3 * best
 
 
+def _timed_auto(sim, **options):
+    t0 = time.perf_counter()
+    result = train_with_results(sim.frame, sim.metadata, method="auto", **options)
+    return time.perf_counter() - t0, result
+
+
+def _cli_auto(sim):
+    """Wall time (s) of the whole ``bendlab train CSV --method auto`` process and the method it wrote, or the
+    reason it could not run."""
+    exe = Path(sys.executable).with_name("bendlab")
+    with tempfile.TemporaryDirectory() as tmp:
+        csv, out = Path(tmp) / "campaign.csv", Path(tmp) / "m.json"
+        sim.frame.to_csv(csv, index=False)
+        t0 = time.perf_counter()
+        done = subprocess.run([str(exe), "train", str(csv), "--method", "auto", "--out", str(out), "--json"],
+                              capture_output=True, text=True, env={**os.environ, "COLUMNS": "200"})
+        wall = time.perf_counter() - t0
+        if done.returncode != 0:
+            return None, f"exit {done.returncode}: {(done.stderr or done.stdout).strip().splitlines()[-1:]}"
+        import json
+        return wall, json.loads(out.read_text())["method"]
+
+
+def auto_timing(seed: int, pool: int, cli: bool):
+    """The ``--auto`` mode (module docstring)."""
+    sim = simulate_campaign(seed=seed)
+    print(f"train --method auto on a simulated 45-tube campaign (seed {seed}), {os.cpu_count()} cores, "
+          f"load average {os.getloadavg()[0]:.1f} at the start", flush=True)
+    runs = {}
+    runs["refit"] = _timed_auto(sim, seed=seed, loo="refit")
+    runs["fast"] = _timed_auto(sim, seed=seed, loo="fast")
+    if pool:
+        with ProcessPoolExecutor(pool) as ex:
+            runs[f"fast, pool {pool}"] = _timed_auto(sim, seed=seed, executor=ex)
+    base = runs["refit"][0]
+    print(f"{'leave-one-out':18s} {'wall s':>8s} {'x faster':>9s}  picked")
+    for name, (wall, result) in runs.items():
+        print(f"{name:18s} {wall:8.2f} {base / wall:9.1f}  {result.model.method}")
+    picks = {r.model.method for _, r in runs.values()}
+    print("same method picked: " + ("yes" if len(picks) == 1 else f"NO ({', '.join(sorted(picks))})"))
+    print(f"\n{'method':16s} {'max |dt| mm':>12s} {'max |dM/M|':>11s} {'score refit %':>14s} {'score fast %':>13s}")
+    fast = {r.method: r for r in runs["fast"][1].results}
+    for r in runs["refit"][1].results:
+        f = fast[r.method]
+        dt = np.abs(f.loo_thickness_mm - r.loo_thickness_mm).max()
+        dm = np.abs(f.loo_metric_per_mm / r.loo_metric_per_mm - 1).max()
+        print(f"{r.method:16s} {dt:12.3g} {dm:11.3g} {r.score_pct:14.4f} {f.score_pct:13.4f}")
+    if cli:
+        wall, what = _cli_auto(sim)
+        if wall is None:
+            print(f"\nbendlab train --method auto (whole process): could not run ({what})")
+        else:
+            print(f"\nbendlab train --method auto (whole process, the command's own executor): {wall:.2f} s, "
+                  f"picked {what}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--auto", action="store_true", help="time train --method auto, refit vs fast (docstring)")
+    ap.add_argument("--seed", type=int, default=0, help="--auto: the campaign's seed")
+    ap.add_argument("--pool", type=int, default=0, help="--auto: also through a process pool of N workers")
+    ap.add_argument("--cli", action="store_true", help="--auto: also time the whole bendlab train process")
     args = ap.parse_args()
+    if args.auto:
+        auto_timing(args.seed, args.pool, args.cli)
+        return
     methods = args.methods.split(",")
 
     per_method = {m: [] for m in methods}

@@ -30,13 +30,15 @@ from design.models.training import TrainingResult, train, train_with_results
 from design.models.validation import CVResult, compare_data, cross_validate, format_table, pick_best
 
 
-def compare(samples_df, metadata, *, methods=None, seed=0, oracle="campaign", progress=None) -> list:
-    """Cross-validated figures (:class:`CVResult`) of every method (or ``methods``) on a campaign table."""
+def compare(samples_df, metadata, *, methods=None, seed=0, oracle="campaign", progress=None, loo="fast",
+            executor=None) -> list:
+    """Cross-validated figures (:class:`CVResult`) of every method (or ``methods``) on a campaign table; the
+    options as for :func:`compare_data`."""
     data = TrainingData.from_frame(samples_df)
     if isinstance(oracle, str):
         oracle = oracle_from_campaign(samples_df, metadata)
     return compare_data(data, envelope=envelope_from(data), load_case=load_case_from(metadata, data),
-                        methods=methods, seed=seed, oracle=oracle, progress=progress)
+                        methods=methods, seed=seed, oracle=oracle, progress=progress, loo=loo, executor=executor)
 
 
 __all__ = [

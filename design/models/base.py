@@ -99,6 +99,47 @@ def elastica_thickness_mm(diameter_mm, metric_per_mm, *, modulus_mpa, force_n, f
     return mechanics.thickness_for_second_moment(diameter_mm, i)
 
 
+def clip_to_bounds(raw_mm, lo_mm, hi_mm):
+    """What ``thickness_mm`` answers for a raw inverse: NaN ("stiffer than a solid rod") -> hi, then clipped
+    into [lo, hi] (arrays of one shape, mm)."""
+    return np.clip(np.where(np.isnan(raw_mm), hi_mm, raw_mm), lo_mm, hi_mm)
+
+
+def bisect_thickness_mm(forward, d, m, a, b):
+    """Exact inverse of a forward map M(D, t) that decreases with t, by bisection on log M.
+
+    Parameters
+    ----------
+    forward : callable(d, t) -> M
+        Elementwise over 1-D arrays of one length (element k may belong to its own model: the leave-one-out
+        of a learned correction evaluates every fold at once this way).
+    d : (n,) float, mm
+    m : (n,) float, rad/mm
+    a, b : (n,) float, mm
+        The walls searched, thinnest and thickest.
+
+    Returns
+    -------
+    (n,) float, mm
+        t in [a, b]; ``a`` means "softer than the thinnest searched wall gives", NaN "stiffer than ``b``".  A
+        forward that is not monotone gets the first crossing bisection finds.
+    """
+    log_m = np.log(m)
+    fa = np.log(forward(d, a))
+    fb = np.log(forward(d, b))
+    too_soft = log_m >= fa
+    too_stiff = log_m < fb
+    lo, hi = a.copy(), b.copy()
+    for _ in range(48):  # (D/2) / 2^48 ~ 1e-14 mm
+        mid = 0.5 * (lo + hi)
+        above = np.log(forward(d, mid)) > log_m
+        lo = np.where(above, mid, lo)
+        hi = np.where(above, hi, mid)
+    t = 0.5 * (lo + hi)
+    t = np.where(too_soft, a, t)
+    return np.where(too_stiff, np.nan, t)
+
+
 class ThicknessModel(abc.ABC):
     """A learned thickness function t(D, M) for one material under one load case.
 
@@ -140,6 +181,30 @@ class ThicknessModel(abc.ABC):
     @abc.abstractmethod
     def from_parameters(cls, params: dict, *, envelope: Envelope, load_case: LoadCase, **kwargs) -> "ThicknessModel":
         """Rebuild a fitted model from :meth:`parameters` (the model file's ``parameters``)."""
+
+    @classmethod
+    def leave_one_out(cls, data, *, full: "ThicknessModel", seed: int = 0):
+        """Leave-one-out predictions without the generic refit of every fold, where a method has such a route.
+
+        The default has none (None): :func:`design.models.validation.cross_validate` then refits the method on
+        each fold.  A method that overrides this returns what those refits give, or says in its docstring
+        exactly where its figures differ from them.
+
+        Parameters
+        ----------
+        data : TrainingData
+            The campaign (m tubes); fold i leaves tube i out.
+        full : ThicknessModel
+            This method fitted on all of ``data`` with ``seed`` (its envelope and load case are every fold's).
+        seed : int
+
+        Returns
+        -------
+        (t_hat, m_fwd) : ((m,) float mm, (m,) float rad/mm) or None
+            t_hat[i] = t(D_i, M_i) and m_fwd[i] = M(D_i, t_i) of the model fitted without tube i (t_hat inside
+            the printable range, as ``thickness_mm`` answers).
+        """
+        return None
 
     # --- the public interface ----------------------------------------------------------------------------
     @property
@@ -222,8 +287,7 @@ class ThicknessModel(abc.ABC):
                 f"{int(soft.sum())} queries ask for a softer tube than the thinnest printable wall and "
                 f"{int(stiff.sum())} for a stiffer one than the thickest; they get the nearest bound",
                 ExtrapolationWarning, stacklevel=2)
-        t = np.clip(np.where(np.isnan(raw), hi, raw), lo, hi)
-        return t.reshape(shape)
+        return clip_to_bounds(raw, lo, hi).reshape(shape)
 
     def metric_per_mm(self, diameter_mm, thickness_mm):
         """Forward: the metric M (rad/mm) a tube (D, t) shows under the load case.  Vectorized.
@@ -337,26 +401,9 @@ class ThicknessModel(abc.ABC):
         return np.full_like(d, 0.5 * self.envelope.t_min_mm), d / 2
 
     def _raw_inverse(self, d, m):
-        """Generic exact inverse by bisection on the forward map (M decreases with t).
-
-        Returns t in the search range; a value below lo means "softer than t_min can give", NaN means "stiffer
-        than a solid rod".  A learned forward that is not monotone gets the first crossing bisection finds.
-        """
+        """Generic exact inverse by bisection on the forward map (see :func:`bisect_thickness_mm`)."""
         a, b = self._search_range(d)
-        log_m = np.log(m)
-        fa = np.log(self._forward(d, a))
-        fb = np.log(self._forward(d, b))
-        too_soft = log_m >= fa
-        too_stiff = log_m < fb
-        lo, hi = a.copy(), b.copy()
-        for _ in range(48):  # (D/2) / 2^48 ~ 1e-14 mm
-            mid = 0.5 * (lo + hi)
-            above = np.log(self._forward(d, mid)) > log_m
-            lo = np.where(above, mid, lo)
-            hi = np.where(above, hi, mid)
-        t = 0.5 * (lo + hi)
-        t = np.where(too_soft, a, t)
-        return np.where(too_stiff, np.nan, t)
+        return bisect_thickness_mm(self._forward, d, m, a, b)
 
     #: What the table holds: "log_second_moment" (generic: log I of the answer, nearly independent of D, so
     #: bilinear interpolation stays accurate where t itself is steep near the solid limit) or "thickness".

@@ -12,6 +12,16 @@ Choices (numpy/scipy only; scikit-learn is not a dependency):
   grows as 1 / phi; one fitted level sn^2 scales that known shape;
 - hyper-parameters by maximum marginal likelihood (L-BFGS-B from three seeded starts).
 
+Leave-one-out (:meth:`ElasticaGPModel.leave_one_out`, what ``cross_validate`` uses unless asked to refit):
+every fold refits the elastica modulus, the input scaling, the noise weights and the GP posterior on its 44
+tubes as a refit does, but keeps the **hyper-parameters of the full campaign** (length scales, signal and noise
+variance) instead of re-maximising the marginal likelihood per fold (the usual practice, Rasmussen & Williams
+2006, Sec. 5.4.2).  Re-optimising them was 90 % of the cost.  On simulated 45-tube campaigns (seeds 0-4)
+the LOO achieved-M RMS moves by at most 0.002 %-points and the forward-M RMS by 0.005, one tube's t_hat by
+up to 0.09 mm (``benchmarks/learn.py --auto`` prints it; ``tests/design/test_models_loo.py`` bounds it).
+The closed form of their Eq. 5.12 is not used: it would also freeze the modulus and the residuals it
+defines, so a tube would inform its own prediction through E; one 44 x 44 Cholesky per fold costs nothing.
+
 On a campaign the elastica explains exactly (the simulator's own physics) the GP learns a near-zero signal
 and the method reduces to ``elastica``; it earns its keep where the real material departs from one modulus
 (e.g. a load-history dependence of the effective modulus across stiff and soft tubes).
@@ -23,13 +33,18 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import minimize
 
-from design.models.base import PHI_MAX, ThicknessModel, elastica_metric_per_mm
+from design.models.base import PHI_MAX, ThicknessModel, bisect_thickness_mm, clip_to_bounds, elastica_metric_per_mm
 from design.models.data import TrainingData
-from design.models.physics import elastica_tip_angle_rad, fit_elastica_modulus_mpa
+from design.models.physics import elastica_tip_angle_rad, fit_elastica_modulus_mpa, loo_moduli_mpa
 
 
 def _kernel(a, b, length, signal_var):
-    d2 = (((a[:, None, :] - b[None, :, :]) / length) ** 2).sum(-1)
+    """Squared-exponential kernel between inputs a (p, k) and b (q, k): (p, q)."""
+    # summed one input at a time, the same additions as .sum(-1) over k < 8 terms, without the (p, q, k)
+    # temporaries (a table's 64,000 points x 45 tubes x 2 is 46 MB each, and their page faults cost more)
+    d2 = ((a[:, None, 0] - b[None, :, 0]) / length[0]) ** 2
+    for c in range(1, a.shape[1]):
+        d2 = d2 + ((a[:, None, c] - b[None, :, c]) / length[c]) ** 2
     return signal_var * np.exp(-0.5 * d2)
 
 
@@ -64,9 +79,37 @@ def fit_gp(x, y, w, *, seed=0):
         if best is None or res.fun < best.fun:
             best = res
     length, s2, n2 = np.exp(best.x[:2]), float(np.exp(best.x[2])), float(np.exp(best.x[3]))
-    k = _kernel(x, x, length, s2) + np.diag(n2 * w + 1e-10)
-    alpha = cho_solve(cho_factor(k, lower=True), y)
-    return {"length": length, "signal_var": s2, "noise_var": n2, "alpha": alpha}
+    return {"length": length, "signal_var": s2, "noise_var": n2, "alpha": posterior_weights(x, y, w, length, s2, n2)}
+
+
+def posterior_weights(x, y, w, length, signal_var, noise_var):
+    """alpha = K^-1 y of the GP with fixed hyper-parameters, K = k(x, x) + diag(noise_var w + 1e-10).
+
+    Parameters
+    ----------
+    x : (m, 2) float, scaled inputs
+    y : (m,) float, targets
+    w : (m,) float, relative noise weights
+    length : (2,) float, in units of x
+    signal_var, noise_var : float, in units of y^2
+
+    Returns
+    -------
+    (m,) float
+    """
+    k = _kernel(x, x, length, signal_var) + np.diag(noise_var * w + 1e-10)
+    return cho_solve(cho_factor(k, lower=True), y)
+
+
+def _gp_inputs(data: TrainingData, modulus_mpa: float):
+    """What the GP is fitted to for one modulus: (targets (m,), x_offset (2,), x_scale (2,), x (m, 2),
+    noise weights (m,)); the log tip-angle residual of the elastica over (D, t) scaled to the tested ranges."""
+    resid = np.log(data.phi_rad) - np.log(elastica_tip_angle_rad(data, modulus_mpa))
+    offset = np.array([data.diameter_mm.min(), data.thickness_mm.min()])
+    scale = np.maximum(np.array([np.ptp(data.diameter_mm), np.ptp(data.thickness_mm)]), 1e-6)
+    x = (np.column_stack([data.diameter_mm, data.thickness_mm]) - offset) / scale
+    w = (np.median(data.phi_rad) / data.phi_rad) ** 2
+    return resid, offset, scale, x, w
 
 
 class ElasticaGPModel(ThicknessModel):
@@ -88,14 +131,40 @@ class ElasticaGPModel(ThicknessModel):
     @classmethod
     def fit(cls, data: TrainingData, *, envelope, load_case, seed=0):
         e = fit_elastica_modulus_mpa(data)
-        resid = np.log(data.phi_rad) - np.log(elastica_tip_angle_rad(data, e))
-        offset = np.array([data.diameter_mm.min(), data.thickness_mm.min()])
-        scale = np.maximum(np.array([np.ptp(data.diameter_mm), np.ptp(data.thickness_mm)]), 1e-6)
-        x = (np.column_stack([data.diameter_mm, data.thickness_mm]) - offset) / scale
-        w = (np.median(data.phi_rad) / data.phi_rad) ** 2
+        resid, offset, scale, x, w = _gp_inputs(data, e)
         gp = fit_gp(x, resid, w, seed=seed)
         return cls(modulus_mpa=e, x_offset=offset, x_scale=scale, train_x=x, alpha=gp["alpha"], length=gp["length"],
                    signal_var=gp["signal_var"], noise_var=gp["noise_var"], envelope=envelope, load_case=load_case)
+
+    @classmethod
+    def leave_one_out(cls, data, *, full, seed=0):
+        """Every fold refitted with the full campaign's hyper-parameters (see the module docstring).
+
+        Each fold's modulus (:func:`loo_moduli_mpa`, shared with ``elastica``), residuals, scaling, noise weights
+        and posterior weights are its own; all folds are then inverted at once, by the same bisection a fold
+        model's ``thickness_mm`` runs, with element i of every array belonging to fold i.
+        """
+        n = len(data)
+        moduli = loo_moduli_mpa(data)
+        offsets, scales = np.empty((n, 2)), np.empty((n, 2))
+        train_x, alphas = np.empty((n, n - 1, 2)), np.empty((n, n - 1))
+        for i in range(n):
+            sub = data.subset(np.arange(n) != i)
+            resid, offsets[i], scales[i], train_x[i], w = _gp_inputs(sub, moduli[i])
+            alphas[i] = posterior_weights(train_x[i], resid, w, full.length, full.signal_var, full.noise_var)
+
+        def forward(d, t):  # element i: fold i's _forward
+            m = elastica_metric_per_mm(d, t, modulus_mpa=moduli, force_n=full.force_n,
+                                       free_length_mm=full.free_length_mm)
+            x = (np.column_stack([d, t]) - offsets) / scales
+            k = full.signal_var * np.exp(-0.5 * (((x[:, None, :] - train_x) / full.length) ** 2).sum(-1))
+            return np.minimum(m * np.exp((k * alphas).sum(1)), PHI_MAX / full.free_length_mm)
+
+        d, m, t = data.diameter_mm, data.metric_per_mm, data.thickness_mm
+        lo, hi = full.thickness_bounds_mm(d)
+        a, b = full._search_range(d)
+        t_hat = clip_to_bounds(bisect_thickness_mm(forward, d, m, a, b), lo, hi)
+        return t_hat, forward(d, t)
 
     def correction(self, d, t):
         """g(D, t): the GP's mean log tip-angle correction (dimensionless), arrays broadcast."""

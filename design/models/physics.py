@@ -9,6 +9,9 @@ campaign needs: the rig applies one load, so the geometry alone (through I(D, t)
 
 from __future__ import annotations
 
+import hashlib
+import math
+
 import numpy as np
 from scipy.optimize import minimize_scalar
 
@@ -43,6 +46,124 @@ def fit_elastica_modulus_mpa(data: TrainingData) -> float:
     return float(np.exp(res.x))
 
 
+def _bounded_minimum_many(cost, lo, hi, *, xatol, maxfun=500):
+    """Brent's bounded scalar minimisation of k independent problems in lock-step.
+
+    A transcription of scipy's ``minimize_scalar(method="bounded")`` (``_minimize_scalar_bounded``, 1.17)
+    with every scalar of its state an array over the problems: each problem takes the same steps, on the same
+    floating-point numbers, as scipy takes on it alone, and stops when scipy would; only the cost is
+    evaluated for all the problems still running at once.
+
+    Parameters
+    ----------
+    cost : callable(x (j,), which (j,) int) -> (j,)
+        The cost of problem ``which[r]`` at ``x[r]``.
+    lo, hi : (k,) float
+        The bounds of each problem.
+    xatol : float
+        scipy's ``xatol``.
+
+    Returns
+    -------
+    (k,) float
+        scipy's ``res.x`` of each problem.
+    """
+    sqrt_eps = math.sqrt(2.2e-16)
+    golden_mean = 0.5 * (3.0 - math.sqrt(5.0))
+    a, b = np.array(lo, float), np.array(hi, float)
+    fulc = a + golden_mean * (b - a)
+    nfc, xf = fulc.copy(), fulc.copy()
+    rat, e = np.zeros_like(a), np.zeros_like(a)
+    fx = cost(xf, np.arange(a.size))
+    ffulc, fnfc = fx.copy(), fx.copy()
+    xm = 0.5 * (a + b)
+    tol1 = sqrt_eps * np.abs(xf) + xatol / 3.0
+    tol2 = 2.0 * tol1
+    num = 1
+    run = np.abs(xf - xm) > (tol2 - 0.5 * (b - a))
+    while np.any(run):
+        with np.errstate(divide="ignore", invalid="ignore"):  # a rejected parabola's step is never used
+            parabolic = np.abs(e) > tol1
+            r = (xf - nfc) * (fx - ffulc)
+            q = (xf - fulc) * (fx - fnfc)
+            p = (xf - fulc) * q - (xf - nfc) * r
+            q = 2.0 * (q - r)
+            p = np.where(q > 0.0, -p, p)
+            q = np.abs(q)
+            accept = (parabolic & (np.abs(p) < np.abs(0.5 * q * e)) & (p > q * (a - xf))
+                      & (p < q * (b - xf)))
+            step = (p + 0.0) / q
+        near = ((xf + step - a) < tol2) | ((b - (xf + step)) < tol2)
+        step = np.where(near, tol1 * (np.sign(xm - xf) + ((xm - xf) == 0)), step)
+        e_golden = np.where(xf >= xm, a - xf, b - xf)
+        e = np.where(accept, rat, e_golden)
+        rat = np.where(accept, step, golden_mean * e_golden)
+        x = xf + (np.sign(rat) + (rat == 0)) * np.maximum(np.abs(rat), tol1)
+        which = np.flatnonzero(run)
+        fu = np.full_like(a, np.inf)
+        fu[which] = cost(x[which], which)
+        num += 1
+        better = run & (fu <= fx)
+        worse = run & ~(fu <= fx)
+        to_nfc = worse & ((fu <= fnfc) | (nfc == xf))
+        to_fulc = worse & ~to_nfc & ((fu <= ffulc) | (fulc == xf) | (fulc == nfc))
+        a = np.where(better & (x >= xf), xf, np.where(worse & (x < xf), x, a))
+        b = np.where(better & (x < xf), xf, np.where(worse & (x >= xf), x, b))
+        fulc, ffulc = (np.where(better | to_nfc, nfc, np.where(to_fulc, x, fulc)),
+                       np.where(better | to_nfc, fnfc, np.where(to_fulc, fu, ffulc)))
+        nfc, fnfc = np.where(better, xf, np.where(to_nfc, x, nfc)), np.where(better, fx, np.where(to_nfc, fu, fnfc))
+        xf, fx = np.where(better, x, xf), np.where(better, fu, fx)
+        xm = 0.5 * (a + b)
+        tol1 = sqrt_eps * np.abs(xf) + xatol / 3.0
+        tol2 = 2.0 * tol1
+        if num >= maxfun:
+            break
+        run = run & (np.abs(xf - xm) > (tol2 - 0.5 * (b - a)))
+    return xf
+
+
+_LAST_MODULI: list = []  # [(digest of the campaign's arrays, its fold moduli)]: elastica and elastica-gp share
+
+
+def loo_moduli_mpa(data: TrainingData) -> np.ndarray:
+    """The elastica modulus of every leave-one-out fold: entry i is ``fit_elastica_modulus_mpa`` on the campaign
+    without tube i, to the bit (the same start, the same bounded search, the same costs), all folds at once.
+
+    The last campaign's are remembered (by a digest of the arrays the fit reads): the ``elastica`` and the
+    ``elastica-gp`` folds both need them.
+
+    Returns
+    -------
+    (m,) float, MPa, read-only
+    """
+    h = hashlib.sha256()
+    for a in (data.diameter_mm, data.thickness_mm, data.force_n, data.free_length_mm, data.phi_rad):
+        h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+    if not (_LAST_MODULI and _LAST_MODULI[0][0] == h.digest()):
+        e = _loo_moduli_mpa(data)
+        e.flags.writeable = False
+        _LAST_MODULI[:] = [(h.digest(), e)]
+    return _LAST_MODULI[0][1]
+
+
+def _loo_moduli_mpa(data):
+    n = len(data)
+    keep = np.array([np.flatnonzero(np.arange(n) != i) for i in range(n)])  # (m, m - 1): fold i's tubes
+    d, t, f, free, phi = (a[keep] for a in (data.diameter_mm, data.thickness_mm, data.force_n,
+                                             data.free_length_mm, data.phi_rad))
+    i = mechanics.second_moment_mm4(d, t)
+    alpha = mechanics.alpha_for_tip_angle(np.clip(phi, 1e-9, mechanics.elastica.PHI_MAX))
+    e0 = np.array([float(np.median(row)) for row in f * free**2 / (alpha * i)])
+    load = f * free**2
+
+    def cost(log_e, which):  # fit_elastica_modulus_mpa's cost of each fold in ``which``
+        alpha = load[which] / (np.exp(log_e)[:, None] * i[which])
+        angle = mechanics.tip_angle_for_alpha(np.minimum(alpha, ALPHA_MAX))
+        return np.sum((angle - phi[which]) ** 2, axis=1)
+
+    return np.exp(_bounded_minimum_many(cost, np.log(e0) - 2.0, np.log(e0) + 2.0, xatol=1e-10))
+
+
 class _OneModulusModel(ThicknessModel):
     """A physics model whose only fitted parameter is an effective modulus (MPa)."""
 
@@ -73,6 +194,17 @@ class ElasticaModel(_OneModulusModel):
     def fit(cls, data: TrainingData, *, envelope: Envelope, load_case: LoadCase, seed: int = 0) -> "ElasticaModel":
         return cls(modulus_mpa=fit_elastica_modulus_mpa(data), envelope=envelope, load_case=load_case)
 
+    @classmethod
+    def leave_one_out(cls, data, *, full, seed=0):
+        """The refit of every fold, exactly: each fold's modulus (:func:`loo_moduli_mpa`), then that fold's
+        closed-form inverse and forward."""
+        t_hat, m_fwd = np.empty(len(data)), np.empty(len(data))
+        for i, e in enumerate(loo_moduli_mpa(data)):
+            fold = cls(modulus_mpa=e, envelope=full.envelope, load_case=full.load_case)
+            t_hat[i] = fold.thickness_mm(data.diameter_mm[i], data.metric_per_mm[i])
+            m_fwd[i] = fold.metric_per_mm(data.diameter_mm[i], data.thickness_mm[i])
+        return t_hat, m_fwd
+
     def _forward(self, d, t):
         return elastica_metric_per_mm(d, t, modulus_mpa=self.modulus_mpa, force_n=self.force_n,
                                       free_length_mm=self.free_length_mm)
@@ -101,6 +233,17 @@ class EulerBernoulliModel(_OneModulusModel):
                                                                                      data.thickness_mm))
         inv_e = float(np.sum(c * data.phi_rad) / np.sum(c * c))
         return cls(modulus_mpa=1.0 / inv_e, envelope=envelope, load_case=load_case)
+
+    @classmethod
+    def leave_one_out(cls, data, *, full, seed=0):
+        """Every fold refitted, in this process: a fold's fit is one closed-form sum, cheaper than a job."""
+        n = len(data)
+        t_hat, m_fwd = np.empty(n), np.empty(n)
+        for i in range(n):
+            fold = cls.fit(data.subset(np.arange(n) != i), envelope=full.envelope, load_case=full.load_case)
+            t_hat[i] = fold.thickness_mm(data.diameter_mm[i], data.metric_per_mm[i])
+            m_fwd[i] = fold.metric_per_mm(data.diameter_mm[i], data.thickness_mm[i])
+        return t_hat, m_fwd
 
     def _forward(self, d, t):
         i = mechanics.second_moment_mm4(d, np.minimum(t, d / 2))

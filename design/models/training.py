@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import logging
-
+from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import pandas as pd
@@ -35,7 +35,8 @@ def train(samples_df: pd.DataFrame, metadata: dict, *, method: str = "auto", see
 def train_with_results(samples_df: pd.DataFrame, metadata: dict, *, method: str = "auto", seed: int = 0,
                        campaign: dict | None = None, t_min_mm: float | None = None, t_max_mm: float | None = None,
                        min_bore_mm: float | None = None, oracle="campaign", cross_validated: bool = True,
-                       candidates=None, progress=None) -> TrainingResult:
+                       candidates=None, progress=None, loo: str = "fast",
+                       executor: Executor | None = None) -> TrainingResult:
     """Fit a thickness model t(D, M) to a campaign.
 
     Parameters
@@ -60,7 +61,13 @@ def train_with_results(samples_df: pd.DataFrame, metadata: dict, *, method: str 
     candidates : sequence of str, optional
         Methods "auto" chooses from (default: all).
     progress : callable(str), optional
-        Called with each method name as its cross-validation starts.
+        Called with each method name as its cross-validation starts (with an executor: as the wait for its
+        result starts, in ``candidates`` order).
+    loo : {"fast", "refit"}
+        How the leave-one-out folds are fitted (see :mod:`design.models.validation`).
+    executor : concurrent.futures.Executor, optional
+        Runs the candidates' cross-validations side by side ("auto"; see ``compare_data``), or a single
+        method's folds that must be refitted; None: all in this process.  The figures are the same.
 
     Returns
     -------
@@ -79,7 +86,7 @@ def train_with_results(samples_df: pd.DataFrame, metadata: dict, *, method: str 
     results: list[CVResult] = []
     if method == "auto":
         results = compare_data(data, envelope=envelope, load_case=load_case, methods=candidates or list(METHODS),
-                               seed=seed, oracle=oracle, progress=progress)
+                               seed=seed, oracle=oracle, progress=progress, loo=loo, executor=executor)
         chosen = pick_best(results)
         name = chosen.method
         cv = {"selected_by": "auto", **chosen.summary(), "candidates": [r.summary() for r in results]}
@@ -91,7 +98,7 @@ def train_with_results(samples_df: pd.DataFrame, metadata: dict, *, method: str 
             if progress is not None:
                 progress(name)
             results = [cross_validate(data, name, envelope=envelope, load_case=load_case, seed=seed,
-                                      oracle=oracle)]
+                                      oracle=oracle, loo=loo, executor=executor)]
             cv = results[0].summary()
     model = fit_method(name, data, envelope=envelope, load_case=load_case, seed=seed)
     model.cv = cv

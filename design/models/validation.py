@@ -18,12 +18,27 @@ Per method (:class:`CVResult`):
   ``design_queries``; after one warm-up call that builds any table).
 - ``prediction_spread``: std of the LOO t_hat over std of the true t (1 = follows the data; the paper ESN's
   narrow band shows as a small value).
+
+How the folds are fitted (``loo``):
+
+- ``"fast"`` (the default): each method's own :meth:`~design.models.base.ThicknessModel.leave_one_out`, which
+  skips what a refit would redo for nothing.  It gives the refits' figures (to rounding) for every method but
+  ``elastica-gp``, whose folds keep the full campaign's GP hyper-parameters instead of re-maximising the
+  marginal likelihood per fold (see :mod:`design.models.gp`; the figures move by thousandths of a percent).
+- ``"refit"``: every fold is fitted from scratch with the method's ``fit``, as the definitions above say; kept
+  as the reference (and the benchmark's baseline).
+
+Parallel work (``executor``): any :class:`concurrent.futures.Executor` (a process pool, or a Dask
+``distributed.Client(...).get_executor()``).  Jobs are module-level functions of picklable values (the training
+data, envelope, load case, oracle, seed, fold numbers); results are gathered in a fixed order, so the figures
+are the serial run's.  None runs everything in this process.
 """
 
 from __future__ import annotations
 
 import time
 import warnings
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,6 +49,10 @@ from design.models.registry import METHODS, fit_method
 
 HOLDOUT_N = 200
 QUERY_N = 10_000
+LOO_MODES = ("fast", "refit")
+#: Folds that must be refitted go to an executor in this many jobs: several per worker of a small pool
+#: (load balance), few enough that sending the campaign to each costs nothing.
+FOLD_JOBS = 16
 
 
 @dataclass(frozen=True)
@@ -57,6 +76,8 @@ class CVResult:
     query_time_ms : float, ms per 10,000 queries
     modulus_mpa : float, MPa
         Effective modulus of the full model at the campaign's median tube.
+    loo : str
+        How the folds were fitted: "fast" (the method's own leave-one-out) or "refit" (module docstring).
     loo_thickness_mm, loo_metric_per_mm : (m,) float
         LOO predictions (t_hat and the forward M at the true t), for plots.
     """
@@ -79,6 +100,7 @@ class CVResult:
     train_time_s: float
     query_time_ms: float
     modulus_mpa: float
+    loo: str
     loo_thickness_mm: np.ndarray = field(repr=False, compare=False)
     loo_metric_per_mm: np.ndarray = field(repr=False, compare=False)
 
@@ -108,10 +130,10 @@ def _maxabs(x):
     return float(np.max(np.abs(x))) if np.size(x) else float("nan")
 
 
-def _quiet(fn, *args):
+def _quiet(fn, *args, **kwargs):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # clipping is part of what is judged
-        return fn(*args)
+        return fn(*args, **kwargs)
 
 
 def design_queries(model, n: int, rng):
@@ -124,8 +146,76 @@ def design_queries(model, n: int, rng):
     return d, m
 
 
+def refit_predictions(method: str, data: TrainingData, folds, envelope: Envelope, load_case: LoadCase,
+                      seed: int):
+    """The reference leave-one-out: refit ``method`` from scratch without each tube in ``folds``.
+
+    Module-level, of picklable arguments: an executor's job (``loo="refit"``), and what tests compare each
+    method's own :meth:`~design.models.base.ThicknessModel.leave_one_out` with.
+
+    Parameters
+    ----------
+    method : str
+    data : TrainingData
+    folds : sequence of int
+        The tubes left out, one fold each.
+    envelope, load_case, seed :
+        As for :func:`cross_validate`.
+
+    Returns
+    -------
+    (t_hat, m_fwd) : ((k,) float mm, (k,) float rad/mm)
+        t(D_i, M_i) and M(D_i, t_i) of each fold's model, for i in ``folds``.
+    """
+    n = len(data)
+    t_hat, m_fwd = np.empty(len(folds)), np.empty(len(folds))
+    for k, i in enumerate(folds):
+        fold = fit_method(method, data.subset(np.arange(n) != i), envelope=envelope, load_case=load_case, seed=seed)
+        t_hat[k] = _quiet(fold.thickness_mm, data.diameter_mm[i], data.metric_per_mm[i])
+        m_fwd[k] = _quiet(fold.metric_per_mm, data.diameter_mm[i], data.thickness_mm[i])
+    return t_hat, m_fwd
+
+
+def _gather(futures, before=None):
+    """The futures' results in their order (``before(k)`` called as the wait for the k-th starts); on any
+    error (or Ctrl-C) what has not started is cancelled."""
+    out = []
+    try:
+        for k, f in enumerate(futures):
+            if before is not None:
+                before(k)
+            out.append(f.result())
+    except BaseException:
+        for f in futures:
+            f.cancel()
+        raise
+    return out
+
+
+def _loo_predictions(data, method, full, *, envelope, load_case, seed, loo, executor):
+    """(t_hat (m,) mm, m_fwd (m,) rad/mm) of the leave-one-out folds, and which way they were fitted."""
+    if loo == "fast":
+        fast = _quiet(type(full).leave_one_out, data, full=full, seed=seed)
+        if fast is not None:
+            return fast[0], fast[1], "fast"
+    n = len(data)
+    if executor is None:
+        t_hat, m_fwd = refit_predictions(method, data, tuple(range(n)), envelope, load_case, seed)
+        return t_hat, m_fwd, "refit"
+    jobs = [tuple(int(i) for i in part) for part in np.array_split(np.arange(n), min(n, FOLD_JOBS))]
+    parts = _gather([executor.submit(refit_predictions, method, data, part, envelope, load_case, seed)
+                     for part in jobs])
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), "refit"
+
+
+def _check_loo(loo):
+    if loo not in LOO_MODES:
+        raise ValueError(f"loo must be one of {', '.join(LOO_MODES)}, got {loo!r}")
+
+
 def cross_validate(data: TrainingData, method: str, *, envelope: Envelope, load_case: LoadCase, seed: int = 0,
-                   oracle=None, holdout_n: int = HOLDOUT_N) -> CVResult:
+                   oracle=None, holdout_n: int = HOLDOUT_N, loo: str = "fast",
+                   executor: Executor | None = None) -> CVResult:
     """All figures of one method on one campaign (see the module docstring).
 
     Parameters
@@ -139,7 +229,15 @@ def cross_validate(data: TrainingData, method: str, *, envelope: Envelope, load_
         Seeds the method and the held-out and query draws.
     oracle : Oracle or None
         The truth; None skips the achieved-M and held-out figures (NaN).
+    holdout_n : int
+        Held-out tubes drawn.
+    loo : {"fast", "refit"}
+        How the folds are fitted (module docstring).
+    executor : concurrent.futures.Executor, optional
+        Where folds that must be refitted run, in ``FOLD_JOBS`` jobs (None: here).  The full fit, the timings
+        and a method's own fast leave-one-out always run in this process.
     """
+    _check_loo(loo)
     t0 = time.perf_counter()
     full = fit_method(method, data, envelope=envelope, load_case=load_case, seed=seed)
     train_time = time.perf_counter() - t0
@@ -155,13 +253,8 @@ def cross_validate(data: TrainingData, method: str, *, envelope: Envelope, load_
         best = min(best, time.perf_counter() - t0)
 
     n = len(data)
-    t_hat = np.empty(n)
-    m_fwd = np.empty(n)
-    for i in range(n):
-        keep = np.arange(n) != i
-        fold = fit_method(method, data.subset(keep), envelope=envelope, load_case=load_case, seed=seed)
-        t_hat[i] = _quiet(fold.thickness_mm, data.diameter_mm[i], data.metric_per_mm[i])
-        m_fwd[i] = _quiet(fold.metric_per_mm, data.diameter_mm[i], data.thickness_mm[i])
+    t_hat, m_fwd, how = _loo_predictions(data, method, full, envelope=envelope, load_case=load_case, seed=seed,
+                                         loo=loo, executor=executor)
     t_err = t_hat - data.thickness_mm
     fwd_err = 100 * (m_fwd / data.metric_per_mm - 1)
     spread = float(np.std(t_hat) / np.std(data.thickness_mm)) if np.std(data.thickness_mm) > 0 else float("nan")
@@ -189,23 +282,47 @@ def cross_validate(data: TrainingData, method: str, *, envelope: Envelope, load_
         holdout_achieved_rms_pct=_rms(hold_ach), holdout_achieved_max_pct=_maxabs(hold_ach),
         holdout_t_rms_mm=_rms(hold_t), holdout_t_max_mm=_maxabs(hold_t),
         noise_floor_pct=floor, prediction_spread=spread, train_time_s=train_time, query_time_ms=1e3 * best,
-        modulus_mpa=modulus, loo_thickness_mm=t_hat, loo_metric_per_mm=m_fwd,
+        modulus_mpa=modulus, loo=how, loo_thickness_mm=t_hat, loo_metric_per_mm=m_fwd,
     )
 
 
-def compare_data(data: TrainingData, *, envelope, load_case, methods=None, seed=0, oracle=None,
-                 holdout_n=HOLDOUT_N, progress=None) -> list[CVResult]:
+def _cross_validate_job(data, method, envelope, load_case, seed, oracle, holdout_n, loo):
+    """:func:`cross_validate` of one method in this process: an executor's job (module-level, picklable)."""
+    return cross_validate(data, method, envelope=envelope, load_case=load_case, seed=seed, oracle=oracle,
+                          holdout_n=holdout_n, loo=loo)
+
+
+def compare_data(data: TrainingData, *, envelope: Envelope, load_case: LoadCase, methods=None, seed: int = 0,
+                 oracle=None, holdout_n: int = HOLDOUT_N, progress=None, loo: str = "fast",
+                 executor: Executor | None = None) -> list[CVResult]:
     """:func:`cross_validate` for each method (all registered ones by default), in registry order.
 
-    ``progress(method)`` is called before each method, for a progress display.
+    Parameters
+    ----------
+    data, envelope, load_case, seed, oracle, holdout_n, loo :
+        As for :func:`cross_validate`.
+    methods : sequence of str, optional
+        Names in ``METHODS``; default all, in registry order.  The results come in this order.
+    progress : callable(str), optional
+        Called with each method's name as its cross-validation starts (serial), or, with an executor, as
+        the coordinator starts waiting for that method's result (in ``methods`` order).
+    executor : concurrent.futures.Executor, optional
+        Each method's whole cross-validation is one job (they run side by side); None: one after the other
+        here.  The figures are the same either way; the timing figures are measured inside the job.
     """
-    out = []
-    for name in (methods or list(METHODS)):
-        if progress is not None:
-            progress(name)
-        out.append(cross_validate(data, name, envelope=envelope, load_case=load_case, seed=seed, oracle=oracle,
-                                  holdout_n=holdout_n))
-    return out
+    _check_loo(loo)
+    names = list(methods or METHODS)
+    if executor is None:
+        out = []
+        for name in names:
+            if progress is not None:
+                progress(name)
+            out.append(cross_validate(data, name, envelope=envelope, load_case=load_case, seed=seed, oracle=oracle,
+                                      holdout_n=holdout_n, loo=loo))
+        return out
+    futures = [executor.submit(_cross_validate_job, data, name, envelope, load_case, seed, oracle, holdout_n, loo)
+               for name in names]
+    return _gather(futures, None if progress is None else (lambda k: progress(names[k])))
 
 
 def pick_best(results: list[CVResult], *, tolerance: float = 0.02) -> CVResult:
