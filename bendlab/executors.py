@@ -107,9 +107,13 @@ def parse_address(address: str) -> tuple[str, str | int | None]:
     raise ConfigError(f"executor {address!r} is not one of: local, local:N, dask://HOST:PORT, tls://HOST:PORT")
 
 
-def _ignore_sigint() -> None:
+def _init_pool_process() -> None:
     # a pool process lets its job finish on Ctrl-C: the coordinator decides what stops (run_batch)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # one job per core already: a BLAS thread pool per process would only fight the other jobs for the
+    # cores (set before numpy loads in the job; an explicit setting of the user's is kept)
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
 
 
 @dataclass
@@ -159,7 +163,8 @@ def _worker_software():
 
 
 @contextlib.contextmanager
-def open_executor(config: ExecutorConfig | str = "local", *, n_jobs: int | None = None) -> Iterator[Seam]:
+def open_executor(config: ExecutorConfig | str = "local", *, n_jobs: int | None = None,
+                  local_in_process: bool = False) -> Iterator[Seam]:
     """Open the executor of ``config`` (an :class:`ExecutorConfig` or an address) for ``n_jobs`` jobs.
 
     Parameters
@@ -168,6 +173,9 @@ def open_executor(config: ExecutorConfig | str = "local", *, n_jobs: int | None 
     n_jobs : int, optional
         How many jobs the batch has; a local batch of one job (or a machine of one core) runs in one thread
         of this process, and a pool is never larger than the batch.  None: as many as there are cores.
+    local_in_process : bool
+        Plain ``local`` (no ``:N``, no ``local_workers``) runs in this process: for work whose jobs take less
+        than a spawned process needs to start (about 1.3 s of imports), such as the folds of ``train``.
 
     Yields
     ------
@@ -183,14 +191,14 @@ def open_executor(config: ExecutorConfig | str = "local", *, n_jobs: int | None 
         config = ExecutorConfig(address=config)
     kind, arg = parse_address(config.address)
     if kind == "local":
-        want = int(arg) if arg else (config.local_workers or cores())
+        want = int(arg) if arg else (config.local_workers or (1 if local_in_process else cores()))
         size = max(1, min(want, n_jobs if n_jobs is not None else want))
         if size == 1:
             ex = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="bendlab-job")
             seam = Seam(ex, "thread", 1, "one job at a time in this process")
         else:
             ex = cf.ProcessPoolExecutor(max_workers=size, mp_context=mp.get_context("spawn"),
-                                        initializer=_ignore_sigint)
+                                        initializer=_init_pool_process)
             seam = Seam(ex, "process", size, f"a local pool of {size} processes")
         try:
             yield seam

@@ -23,7 +23,8 @@ EXECUTOR_CONFIG = typer.Option(None, "--executor-config", help="TOML file with a
 
 
 @contextlib.contextmanager
-def seam_for(executor: Optional[str], config: Optional[Path], n_jobs: int | None, *, quiet: bool = False):
+def seam_for(executor: Optional[str], config: Optional[Path], n_jobs: int | None, *, quiet: bool = False,
+             local_in_process: bool = False):
     """Open the executor the options name, or exit 2 with the reason (a bad address, no cluster)."""
     from bendlab.executors import open_executor, resolve_config
     from confkit import ConfigError
@@ -34,7 +35,7 @@ def seam_for(executor: Optional[str], config: Optional[Path], n_jobs: int | None
         fail(str(exc), EXIT_BAD_INPUT)
     with contextlib.ExitStack() as stack:
         try:
-            seam = stack.enter_context(open_executor(cfg, n_jobs=n_jobs))
+            seam = stack.enter_context(open_executor(cfg, n_jobs=n_jobs, local_in_process=local_in_process))
         except ConfigError as exc:
             fail(str(exc), EXIT_BAD_INPUT)
         if not quiet:

@@ -51,7 +51,12 @@ class _MethodProgress:
 
 
 def _folds(seam):
-    """The executor the cross-validation folds go to; None (in order, here) when the seam is one thread."""
+    """The executor the cross-validation folds go to; None (in order, here) when the seam is one thread.
+
+    Plain ``local`` keeps them here: with each method's own leave-one-out they take less than a spawned
+    process needs to start (benchmarks/learn.py --auto --pool 2: 2.7 s here against 2.9 s in a pool of 2);
+    ``local:N`` or a cluster sends each method's cross-validation to a worker.
+    """
     return None if seam.in_process else seam.executor
 
 
@@ -100,7 +105,7 @@ def train_cmd(
         fail(f"unknown method {method!r}; choose auto or one of {', '.join(METHODS)}")
     camp = _load(campaign)
     try:
-        with seam_for(executor, executor_config, None, quiet=True) as seam, \
+        with seam_for(executor, executor_config, None, quiet=True, local_in_process=True) as seam, \
                 _MethodProgress(len(METHODS) if method == "auto" else 1, as_json) as progress:
             result = train_with_results(camp.frame, camp.metadata, method=method, seed=seed,
                                         campaign=camp.provenance(), t_min_mm=t_min, t_max_mm=t_max,
@@ -191,7 +196,7 @@ def compare_cmd(
     except ValueError as exc:
         fail(str(exc))
     env, lc = envelope_from(data), load_case_from(camp.metadata, data)
-    with seam_for(executor, executor_config, None, quiet=as_json) as seam, \
+    with seam_for(executor, executor_config, None, quiet=as_json, local_in_process=True) as seam, \
             _MethodProgress(len(names), as_json) as progress:
         results = compare_data(data, envelope=env, load_case=lc, methods=names, seed=seed,
                                oracle=oracle_from_campaign(camp.frame, camp.metadata), progress=progress,

@@ -63,7 +63,7 @@ def test_hollow_batch_on_the_cluster_equals_the_local_run(cluster, tmp_path):
 def test_models_compare_through_the_cluster_equals_the_local_run(cluster, tmp_path):
     from design.models import simulate_campaign
 
-    sim = simulate_campaign(seed=2, grid=(3, 3), n_random=3)
+    sim = simulate_campaign(seed=2, n_grid=9, n_random=3)
     csv = tmp_path / "campaign.csv"
     sim.frame.to_csv(csv, index=False)
     methods = "elastica,euler-bernoulli,esn-fixed"
