@@ -1,6 +1,7 @@
 """Speed of non-uniform hollowing, the thickness-field update, and the baseline, in one run.
 
     nice python benchmarks/hollow.py [--mesh ../shared/data/meshes/armadillo_43k.obj] [--baseline-grid 256]
+                                     [--no-512] [--only process]
 
 Cases (each in a fresh subprocess, so its peak memory is its own):
   ours-256-uniform   the Armadillo scaled to 120 mm, 1.5 mm wall, grid 256
@@ -8,9 +9,14 @@ Cases (each in a fresh subprocess, so its peak memory is its own):
   ours-512-uniform   grid 512
   baseline-N         full-grid exact signed distance (libigl pseudonormal) + t(q) at every node + skimage
                      marching cubes (linear interpolation), grid N, the same wall as ours-N-uniform
-Times are end to end after loading (hollowing; the output checks are timed apart).  The field update is
-timed on the same mesh: skeleton once, sections and factorization once, then a changed target.
-Figures are printed as a table and one JSON line; ratios are against the baseline measured in this run.
+  process-N          the whole `bendlab hollow MESH --thickness 1.5 --scale-to 120 --grid N --out ...`
+                     process (interpreter, imports, loading and input checks, hollowing, output checks,
+                     writing), wall clock and its peak RSS (getrusage of the child), N = 256 and 512
+Times of ours-N are end to end after loading (hollowing; the output checks, which hollow(check=True) runs,
+are given apart).  The field update is timed on the same mesh: skeleton once, sections and factorization
+once, then a changed target.  Figures are printed as a table and one JSON line; ratios are against the
+baseline measured in this run.  Targets (issue 16): process-256 <= 1/10 of baseline-256; process-512 <= 10 s
+and <= 1.2 GB.
 """
 
 from __future__ import annotations
@@ -24,6 +30,11 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+#: Targets of issue 16 for the whole process: at most this fraction of the plain way's time at 256, and at
+#: 512 at most these seconds and this peak memory.
+TARGET_RATIO_256 = 10.0
+TARGET_SECONDS_512 = 10.0
+TARGET_PEAK_GB_512 = 1.2
 
 
 def _load(path):
@@ -45,23 +56,47 @@ def _thickness(mesh, kind):
 def case_ours(path, grid, kind):
     import numpy as np
 
-    from design.hollow import check_hollow, hollow, wall_surface
+    from design.hollow import hollow
 
     mesh = _load(path)
     t = _thickness(mesh, kind)
     t0, c0 = time.perf_counter(), time.process_time()
-    res = hollow(mesh, t, grid=grid, check=False, thin_wall="warn")
+    res = hollow(mesh, t, grid=grid, check=True, thin_wall="warn", sample_points=20000, seed=0)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    # the checks hollow(check=True) runs, timed apart
-    t0 = time.perf_counter()
-    checks = check_hollow(res, wall_surface(mesh, t), sample_points=20000, seed=0)
-    t_checks = time.perf_counter() - t0
-    return {"seconds": wall, "cpu_seconds": cpu, "checks_seconds": t_checks, "stages_s": res.report["timings_s"],
-            "faces_out": int(len(res.mesh.faces)), "distance_queries": res.report["distance_queries"],
-            "grid_nodes": int(np.prod(res.report["grid_dims"])),
-            "watertight": checks["watertight"], "self_intersections": checks["self_intersections"],
-            "wall_error_p95_cells": checks["wall_error"]["p95_cells"],
-            "wall_error_max_cells": checks["wall_error"]["max_cells"]}
+    rep = res.report
+    t_checks = rep["timings_s"]["checks"]  # the output checks, timed apart by hollow itself
+    return {"seconds": wall - t_checks, "cpu_seconds": cpu, "checks_seconds": t_checks, "stages_s": rep["timings_s"],
+            "faces_out": int(len(res.mesh.faces)), "distance_queries": rep["distance_queries"],
+            "grid_nodes": int(np.prod(rep["grid_dims"])),
+            "watertight": rep["watertight"], "self_intersections": rep["self_intersections"],
+            "shells_touch": rep["shells_touch"], "self_intersection_test": rep["self_intersection_test"],
+            "wall_error_p95_cells": rep["wall_error"]["p95_cells"],
+            "wall_error_max_cells": rep["wall_error"]["max_cells"]}
+
+
+def case_process(path, grid):
+    """The whole `bendlab hollow` command in a child process: wall clock and the child's peak RSS."""
+    import tempfile
+
+    exe = Path(sys.executable).parent / "bendlab"
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [str(exe), "hollow", str(path), "--thickness", "1.5", "--scale-to", "120", "--grid", str(grid),
+               "--out", str(Path(tmp) / "hollowed.stl"), "--json"]
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=900)
+        wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"bendlab hollow failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
+    # this process's only child: its peak RSS (KiB on Linux) and CPU time
+    use = resource.getrusage(resource.RUSAGE_CHILDREN)
+    rep = json.loads(proc.stdout)
+    return {"seconds": wall, "cpu_seconds": use.ru_utime + use.ru_stime, "child_peak_rss_mb": use.ru_maxrss / 1024.0,
+            "stages_s": rep["timings_s"], "checks_seconds": rep["timings_s"].get("checks", float("nan")),
+            "faces_out": int(rep["outer_faces"] + rep["inner_faces"]), "distance_queries": rep["distance_queries"],
+            "watertight": rep["watertight"], "self_intersections": rep["self_intersections"],
+            "shells_touch": rep["shells_touch"], "self_intersection_test": rep.get("self_intersection_test"),
+            "wall_error_p95_cells": rep["wall_error"]["p95_cells"],
+            "wall_error_max_cells": rep["wall_error"]["max_cells"]}
 
 
 def case_baseline(path, grid, kind):
@@ -133,11 +168,14 @@ def _child(argv):
     name, path = argv[0], argv[1]
     if name == "ours":
         out = case_ours(path, int(argv[2]), argv[3])
+    elif name == "process":
+        out = case_process(path, int(argv[2]))
     elif name == "baseline":
         out = case_baseline(path, int(argv[2]), argv[3])
     else:
         out = case_field(path)
-    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    # the peak of the process that did the work: this one, or for `process` the bendlab child
+    out["peak_rss_mb"] = out.pop("child_peak_rss_mb", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
     print("RESULT " + json.dumps(out))
 
 
@@ -154,7 +192,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--mesh", default=str(ROOT.parent / "shared" / "data" / "meshes" / "armadillo_43k.obj"))
     ap.add_argument("--baseline-grid", type=int, default=256, help="grid of the full-grid baseline (0: skip)")
-    ap.add_argument("--no-512", action="store_true", help="skip the 512 case")
+    ap.add_argument("--no-512", action="store_true", help="skip the 512 cases")
+    ap.add_argument("--only", choices=["process"], help="only the whole-process cases (and the baseline)")
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -162,16 +201,21 @@ def main():
         _child(args.child)
         return
     results = {}
-    results["ours-256-uniform"] = _run("ours", args.mesh, 256, "uniform")
-    results["ours-256-field"] = _run("ours", args.mesh, 256, "field")
-    if not args.no_512:
-        results["ours-512-uniform"] = _run("ours", args.mesh, 512, "uniform")
+    grids = (256,) if args.no_512 else (256, 512)
+    if args.only != "process":
+        results["ours-256-uniform"] = _run("ours", args.mesh, 256, "uniform")
+        results["ours-256-field"] = _run("ours", args.mesh, 256, "field")
+        if not args.no_512:
+            results["ours-512-uniform"] = _run("ours", args.mesh, 512, "uniform")
+    for g in grids:
+        results[f"process-{g}"] = _run("process", args.mesh, g)
     if args.baseline_grid:
         g = args.baseline_grid
         results[f"baseline-{g}"] = _run("baseline", args.mesh, g, "uniform")
-        if g != 256:
+        if g != 256 and args.only != "process":
             results[f"ours-{g}-uniform"] = _run("ours", args.mesh, g, "uniform")
-    results["field-update"] = _run("field", args.mesh)
+    if args.only != "process":
+        results["field-update"] = _run("field", args.mesh)
     base = results.get(f"baseline-{args.baseline_grid}")
     import os
 
@@ -183,16 +227,33 @@ def main():
         if name == "field-update":
             continue
         ratio = ""
-        if base is not None and name.startswith("ours-") and name.split("-")[1] == str(args.baseline_grid) \
-                and name.endswith("uniform"):
+        if base is not None and name.split("-")[0] in ("ours", "process") \
+                and name.split("-")[1] == str(args.baseline_grid) and not name.endswith("field"):
             ratio = f"{base['seconds'] / r['seconds']:.1f}x faster"  # wall over wall, same run
         err = f"{r['wall_error_p95_cells']:.3f}/{r['wall_error_max_cells']:.3f}" if "wall_error_p95_cells" in r else ""
         print(f"{name:20s} {r['seconds']:8.2f} {r['cpu_seconds']:8.2f} {r.get('checks_seconds', float('nan')):8.2f} {r['peak_rss_mb']:8.0f} "
               f"{r['distance_queries']:10d} {r['faces_out']:9d} {err:>18s} {ratio:>11s}")
-    f = results["field-update"]
-    print(f"field on {f['faces']} faces: skeleton {f['skeleton_seconds']:.1f} s, sections {f['sections_seconds']:.2f} s, "
-          f"factorize {f['factorize_seconds']:.2f} s, update {f['update_ms_median']:.1f} ms "
-          f"(solve {f['solve_ms_median']:.1f} ms; target <= 50 ms)")
+    for g in grids:
+        r = results[f"process-{g}"]
+        stages = ", ".join(f"{k} {v:.2f}" for k, v in r["stages_s"].items() if not k.startswith("checks_"))
+        print(f"process-{g}: {r['seconds']:.2f} s wall, {r['cpu_seconds']:.2f} s CPU, peak {r['peak_rss_mb'] / 1024:.2f} GB;"
+              f" in-process stages (s): {stages}; self-intersections by {r['self_intersection_test']}")
+    if base is not None and args.baseline_grid == 256:
+        r = results["process-256"]
+        ratio = base["seconds"] / r["seconds"]
+        print(f"target process-256 <= 1/{TARGET_RATIO_256:g} of baseline-256: {r['seconds']:.2f} s vs "
+              f"{base['seconds']:.2f} s = 1/{ratio:.1f} ({'met' if ratio >= TARGET_RATIO_256 else 'NOT met'})")
+    if "process-512" in results:
+        r = results["process-512"]
+        gb = r["peak_rss_mb"] / 1024
+        ok = r["seconds"] <= TARGET_SECONDS_512 and gb <= TARGET_PEAK_GB_512
+        print(f"target process-512 <= {TARGET_SECONDS_512:g} s and <= {TARGET_PEAK_GB_512:g} GB: {r['seconds']:.2f} s, "
+              f"{gb:.2f} GB ({'met' if ok else 'NOT met'}; wall times scale with the machine's load)")
+    if "field-update" in results:
+        f = results["field-update"]
+        print(f"field on {f['faces']} faces: skeleton {f['skeleton_seconds']:.1f} s, sections {f['sections_seconds']:.2f} s, "
+              f"factorize {f['factorize_seconds']:.2f} s, update {f['update_ms_median']:.1f} ms "
+              f"(solve {f['solve_ms_median']:.1f} ms; target <= 50 ms)")
     print("JSON " + json.dumps(results))
 
 

@@ -54,7 +54,7 @@ import igl
 import numpy as np
 import trimesh
 
-from design.meshio import edge_table, self_intersection_pairs, volume as _volume
+from design.meshio import cross, edge_table, self_intersection_pairs, volume as _volume
 from design.tolerances import DEGENERATE_AREA_REL, NORM_FLOOR, ZERO_NUDGE_REL
 
 log = logging.getLogger(__name__)
@@ -201,7 +201,7 @@ class WallSurface:
         self._tree.init(self.V, self.F)
 
         # pseudonormals (Baerentzen & Aanaes): face, angle-weighted vertex, and edge (sum of the two faces)
-        fn = np.cross(self.V[self.F[:, 1]] - self.V[self.F[:, 0]], self.V[self.F[:, 2]] - self.V[self.F[:, 0]])
+        fn = cross(self.V[self.F[:, 1]] - self.V[self.F[:, 0]], self.V[self.F[:, 2]] - self.V[self.F[:, 0]])
         self._fn = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), NORM_FLOOR)
         self._vn = igl.per_vertex_normals(self.V, self.F, igl.PER_VERTEX_NORMALS_WEIGHTING_TYPE_ANGLE, self._fn)
         tt = np.asarray(igl.triangle_triangle_adjacency(self.F)[0])
@@ -1010,7 +1010,7 @@ def _double_areas(V, F, *, chunk=1 << 20):
     for s in range(0, len(F), chunk):
         f = F[s:s + chunk]
         a = V[f[:, 0]]
-        out[s:s + chunk] = np.linalg.norm(np.cross(V[f[:, 1]] - a, V[f[:, 2]] - a), axis=1)
+        out[s:s + chunk] = np.linalg.norm(cross(V[f[:, 1]] - a, V[f[:, 2]] - a), axis=1)
     return out
 
 
@@ -1182,20 +1182,31 @@ def _same_cell_pairs(Vp, Fp, cell, dims, h):
     A, B = Fp[f1], Fp[f2]
     # the plane of each face: a unit normal and a point (float: the margin is far above its rounding)
     a0 = Vp[Fp[:, 0]]
-    n = np.cross(Vp[Fp[:, 1]] - a0, Vp[Fp[:, 2]] - a0)
+    n = cross(Vp[Fp[:, 1]] - a0, Vp[Fp[:, 2]] - a0)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), NORM_FLOOR)
-    shared_b = (B[:, :, None] == A[:, None, :]).any(axis=2)  # B's corners that are A's
-    shared_a = (A[:, :, None] == B[:, None, :]).any(axis=2)
-    one_sided = np.zeros(len(f1), bool)
-    for Q, sh, fp in ((B, shared_b, f1), (A, shared_a, f2)):
-        # the other face's corners not shared with this one, each by how far off this one's plane
-        dist = np.stack([np.einsum("ij,ij->i", n[fp], Vp[Q[:, k]] - a0[fp]) for k in range(3)], axis=1)
-        pos = np.where(sh, True, dist > margin).all(axis=1)
-        neg = np.where(sh, True, dist < -margin).all(axis=1)
-        one_sided |= pos | neg
-    # a common edge: off the plane (one_sided) means two planes through it; else (coplanar, or nearly) open;
-    # the same three corners (a face and its reverse) always open
-    open_ = ~one_sided | shared_a.all(axis=1)
+    same = np.zeros(len(f1), bool)  # the same three corners (a face and its reverse): always open
+    open_ = np.ones(len(f1), bool)
+    todo = np.arange(len(f1))
+    for first in (True, False):  # B's corners against A's plane, then A's against B's where still open
+        P, Q = (A[todo], B[todo]) if first else (B[todo], A[todo])
+        fp = f1[todo] if first else f2[todo]
+        shared = (Q[:, :, None] == P[:, None, :]).any(axis=2)  # Q's corners that are P's
+        if first:
+            same = shared.all(axis=1)
+        pos = np.ones(len(todo), bool)
+        neg = np.ones(len(todo), bool)
+        for k in range(3):
+            dist = np.einsum("ij,ij->i", n[fp], Vp[Q[:, k]] - a0[fp])
+            pos &= shared[:, k] | (dist > margin)
+            neg &= shared[:, k] | (dist < -margin)
+        # the other face's remaining corners all clear of this one's plane, on one side: they meet at most in
+        # their common vertex or edge
+        settled = pos | neg
+        if first:
+            settled &= ~same
+        open_[todo[settled]] = False
+        todo = todo[~settled]
+    open_[same] = True
     return np.column_stack([f1[open_], f2[open_]])
 
 

@@ -145,13 +145,23 @@ def edge_table(faces) -> EdgeTable:
     return EdgeTable(order=order, starts=starts, counts=counts, forward=(a < b)[order], degenerate=(a == b)[order])
 
 
+def cross(a, b):
+    """Row-wise cross product of (N, 3) arrays, as ``np.cross`` computes it (the same products, so the same
+    bits) without its temporaries: about ten times faster on a million rows."""
+    out = np.empty(np.broadcast_shapes(np.shape(a), np.shape(b)))
+    np.subtract(a[:, 1] * b[:, 2], a[:, 2] * b[:, 1], out=out[:, 0])
+    np.subtract(a[:, 2] * b[:, 0], a[:, 0] * b[:, 2], out=out[:, 1])
+    np.subtract(a[:, 0] * b[:, 1], a[:, 1] * b[:, 0], out=out[:, 2])
+    return out
+
+
 def volume(vertices, faces) -> float:
     """Signed volume enclosed by a closed triangle mesh (divergence theorem), in the vertices' unit cubed."""
     V = np.asarray(vertices, dtype=float)
     F = np.asarray(faces)
     if len(F) == 0:
         return 0.0
-    return float(np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6.0)
+    return float(np.einsum("ij,ij->i", V[F[:, 0]], cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6.0)
 
 
 def inspect_mesh(mesh, *, max_ids=5) -> dict:
@@ -185,7 +195,7 @@ def inspect_mesh(mesh, *, max_ids=5) -> dict:
         bad = np.flatnonzero(~np.all(np.isfinite(V), axis=1))
         return {"non_finite_vertices": {"count": int(len(bad)), "vertex_ids": bad[:max_ids].tolist()}}
     scale = float(np.ptp(V, axis=0).max()) or 1.0
-    area2 = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    area2 = np.linalg.norm(cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
     repeated = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
     degenerate = np.flatnonzero(repeated | (area2 <= DEGENERATE_AREA_REL * scale * scale))
     if len(degenerate):
@@ -410,6 +420,56 @@ def _check_3mf_size(path: Path, max_triangles: int) -> None:
         raise MeshError(f"{path}: unpacks to {unpacked / 1e6:.0f} MB, more than a 3MF file of {max_triangles} "
                         "triangles (the most accepted; --max-triangles raises it) needs",
                         {"too_large": {"unpacked_bytes": unpacked}})
+
+
+def write_mesh(path, vertices, faces, *, file_type=None) -> None:
+    """Write a triangle mesh; binary STL directly from the arrays, other formats through trimesh.
+
+    A binary STL of a hollowed part at grid 512 (a million faces) is written in a fraction of the time
+    trimesh takes (it computes and caches normals through several float64 temporaries first).
+
+    Parameters
+    ----------
+    path : str or Path
+    vertices : (N, 3) float, mm
+    faces : (M, 3) int
+    file_type : str, optional
+        ``stl``, ``obj``, ``ply``, ``off`` or ``3mf``; by default the path's suffix.
+
+    Examples
+    --------
+    >>> import tempfile, trimesh
+    >>> box = trimesh.creation.box(extents=(1.0, 2.0, 3.0))
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     write_mesh(f"{tmp}/box.stl", box.vertices, box.faces)
+    ...     back = trimesh.load(f"{tmp}/box.stl")
+    >>> back.is_watertight, round(float(back.volume), 6)
+    (True, 6.0)
+    """
+    path = Path(path)
+    kind = (file_type or path.suffix.lstrip(".")).lower()
+    V = np.asarray(vertices, dtype=float)
+    F = np.asarray(faces, dtype=np.int64)
+    if kind != "stl":
+        trimesh.Trimesh(V, F, process=False).export(str(path), file_type=kind)
+        return
+    # each 50-byte record: the unit normal (zero for a degenerate face) and the three corners as float32,
+    # then a zero attribute word; filled as aligned float32 rows, then copied into the packed records
+    rows = np.empty((len(F), 12), np.float32)
+    a = V[F[:, 0]]
+    n = cross(V[F[:, 1]] - a, V[F[:, 2]] - a)
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    rows[:, 0:3] = np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+    del n, norm
+    for j in range(3):
+        rows[:, 3 + 3 * j:6 + 3 * j] = V[F[:, j]]
+    packed = np.zeros((len(F), _STL_RECORD.itemsize), np.uint8)
+    packed[:, :48] = rows.astype("<f4", copy=False).view(np.uint8).reshape(len(F), 48)
+    header = b"binary STL written by bendlab".ljust(_STL_HEADER_BYTES - 4, b" ")
+    with open(path, "wb") as f:
+        f.write(header)
+        f.write(struct.pack("<I", len(F)))
+        packed.tofile(f)
 
 
 def load_mesh(path, *, scale_to=None, repair=False, max_triangles=DEFAULT_MAX_TRIANGLES):
