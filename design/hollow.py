@@ -45,9 +45,7 @@ How the checks stay exact and cheap (:func:`_check`):
 from __future__ import annotations
 
 import logging
-import os
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import igl
@@ -71,11 +69,6 @@ _BLOCK_SIZES = (16, 4, 2)
 #: Largest block edge whose band uses the local thickness range (:func:`_local_thickness_range`); coarser
 #: blocks, far from the wall, use the global range.
 _LOCAL_MAX_BLOCK = 4
-#: Distance batches of at least this many points are split over threads; smaller ones are not worth it.
-_THREAD_MIN_POINTS = 20000
-#: At most this many threads for distance queries (libigl releases the GIL), so hollowing leaves cores to
-#: the rest of a shared machine.
-_MAX_THREADS = 4
 #: A barycentric coordinate under this counts as zero: the closest point then lies on an edge (one zero) or
 #: a corner (two), whose pseudonormal gives the sign; libigl's closest points on an edge carry coordinates
 #: of rounding size, not exact zeros.
@@ -210,24 +203,13 @@ class WallSurface:
         self._en = en[:, [1, 2, 0], :]
 
     def _closest(self, points):
-        """Squared distance, closest face and point; large batches split over threads (libigl drops the GIL).
+        """Squared distance, closest face and point of (N, 3) points.
 
-        Each thread writes its share into the outputs, so nothing is concatenated afterwards.
+        libigl answers a batch on all cores itself (its parallel_for), so batches are not split over threads
+        here.  Its cost depends on the order of the points: near ones one after another reuse the same tree
+        nodes (a shuffled batch takes two to three times as long), so callers pass them in grid order.
         """
-        n = len(points)
-        n_workers = min(_MAX_THREADS, os.cpu_count() or 1)
-        if n < _THREAD_MIN_POINTS or n_workers == 1:
-            return self._tree.squared_distance(self.V, self.F, points)
-        sq, face, close = np.empty(n), np.empty(n, np.int64), np.empty((n, 3))
-        cuts = np.linspace(0, n, n_workers + 1).astype(np.int64)
-
-        def work(k):
-            a, b = cuts[k], cuts[k + 1]
-            sq[a:b], face[a:b], close[a:b] = self._tree.squared_distance(self.V, self.F, points[a:b])
-
-        with ThreadPoolExecutor(n_workers) as pool:
-            list(pool.map(work, range(n_workers)))
-        return sq, face, close
+        return self._tree.squared_distance(self.V, self.F, points)
 
     def distance(self, points):
         """Signed distance (negative inside), closest face and closest point, mm, for (N, 3) points.
@@ -675,27 +657,34 @@ def _sign_change_cells(band, g):
     no cells: then there is no room for a hollow).
     """
     dims, h = g.dims, g.cell_mm
-    n_nodes = int(np.prod(dims))
     order = np.argsort(band.node_ids)
     node_ids, node_state = band.node_ids[order], band.node_state[order]
-    core_xyz = _unlin(node_ids[node_state == _KEPT], dims)  # every sign-change cell has such a corner
-    # cells are named by their lowest corner; dense marks instead of sorting (a byte per grid node)
-    mark = np.zeros(n_nodes, bool)
-    for off in _CORNER_OFFSETS:
+    core_ids = node_ids[node_state == _KEPT]  # every sign-change cell has such a corner
+    core_xyz = _unlin(core_ids, dims)
+    # cells are named by their lowest corner.  Each offset's list is sorted (a constant off sorted ids), so
+    # merging them is a stable sort of eight runs, and the searches below go in order: no array of the
+    # grid's size, no random access into one (which at grid 512 cost more than the merges)
+    # int32 ids where the grid allows (below 2^31 nodes, grids up to about 1290): half the memory to merge
+    idt = np.int32 if int(np.prod(dims)) < 2**31 else np.int64
+    lin_off = _lin(_CORNER_OFFSETS, dims).astype(idt)
+    core_ids = core_ids.astype(idt)
+    parts = []
+    for off, lin in zip(_CORNER_OFFSETS, lin_off):
         c = core_xyz - off
         ok = (c[:, 0] >= 0) & (c[:, 1] >= 0) & (c[:, 2] >= 0)
         ok &= (c[:, 0] < dims[0] - 1) & (c[:, 1] < dims[1] - 1) & (c[:, 2] < dims[2] - 1)
-        mark[_lin(c[ok], dims)] = True
-    del core_xyz
-    cells = np.flatnonzero(mark)
-    corners = cells[:, None] + _lin(_CORNER_OFFSETS, dims)[None, :]
+        parts.append(core_ids[ok] - lin)
+    del core_xyz, core_ids
+    cells = _merge_unique(parts)
+    del parts
+    corner_ids = [cells + lin for lin in lin_off]
     del cells
-    mark[:] = False
-    mark[corners.ravel()] = True
-    uniq = np.flatnonzero(mark)
-    del mark
-    inv = np.searchsorted(uniq, corners)
-    del corners
+    uniq = _merge_unique(corner_ids)
+    inv = np.empty((len(corner_ids[0]), 8), np.int64)
+    for j, ids_j in enumerate(corner_ids):
+        inv[:, j] = np.searchsorted(uniq, ids_j)
+    del corner_ids
+    uniq = uniq.astype(np.int64)
     val, exact = _node_values(uniq, node_ids, band.node_ds[order], node_state, band.levels, dims, h)
     # mixed signs among a cell's eight corners: its eight sign bytes, read as one word, are neither all 0 nor
     # all 1
@@ -710,6 +699,15 @@ def _sign_change_cells(band, g):
                   corners=(np.cumsum(keep_node) - 1)[inv], band_nodes=int(len(node_ids)))
 
 
+def _merge_unique(runs):
+    """The distinct values of several ascending int64 arrays, ascending (a stable sort merges the runs)."""
+    merged = np.concatenate(runs)
+    merged.sort(kind="stable")
+    keep = np.ones(len(merged), bool)
+    keep[1:] = merged[1:] != merged[:-1]
+    return merged[keep]
+
+
 def _edge_roots(surf, g, cells, e2v, *, tol_cells):
     """Stage 3: each inner-surface vertex at the exact crossing of d_s on its own grid edge.
 
@@ -721,6 +719,9 @@ def _edge_roots(surf, g, cells, e2v, *, tol_cells):
     gv, s_used = cells.points_mm, cells.values
     keys = np.fromiter(e2v.keys(), dtype=np.int64, count=len(e2v))
     vidx = np.fromiter(e2v.values(), dtype=np.int64, count=len(e2v))
+    # the edges in grid order (the map's own order is scrambled: its distance queries took 1.7 times as long)
+    order = np.argsort(keys & 0xFFFFFFFF, kind="stable")
+    keys, vidx = keys[order], vidx[order]
     ea, eb = keys & 0xFFFFFFFF, keys >> 32  # igl packs an edge's two node indices into one int64 key
     pa, pb = gv[ea], gv[eb]
     fa, fb = s_used[ea].copy(), s_used[eb].copy()
@@ -948,7 +949,13 @@ def _check(result, inner, surf, grid, n_samples, seed, *, inner_depth_mm=None, i
         all_edges = edge_table(F)
         watertight, winding = all_edges.watertight, all_edges.winding_consistent
     scale = float(np.ptp(V, axis=0).max()) if len(V) else 0.0
-    area2 = _double_areas(V, F)
+    # twice the face areas; the inner part's cross products are kept: its planes for the cell test
+    if split is not None:
+        part_cross = _face_cross(*split)
+        area2 = np.concatenate([_double_areas(surf.V, surf.F), np.linalg.norm(part_cross, axis=1)])
+    else:
+        part_cross = None
+        area2 = _double_areas(V, F)
     tm["checks_edges"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -964,7 +971,8 @@ def _check(result, inner, surf, grid, n_samples, seed, *, inner_depth_mm=None, i
 
     t0 = time.perf_counter()
     pairs, method = _self_intersections(V, F, surf, split, g, part_depth,
-                                        part_edges if split is not None else None)
+                                        part_edges if split is not None else None, part_cross)
+    del part_cross
     tm["checks_self_intersections"] = time.perf_counter() - t0
 
     rep = {
@@ -983,6 +991,8 @@ def _check(result, inner, surf, grid, n_samples, seed, *, inner_depth_mm=None, i
         rng = np.random.default_rng(seed)
         fi = rng.choice(len(Fi), size=n_samples, p=area / area.sum())
         w = rng.dirichlet(np.ones(3), size=n_samples)
+        by_face = np.argsort(fi, kind="stable")  # queries in the shell's order (faster); statistics are not
+        fi, w = fi[by_face], w[by_face]  # changed by the order
         tri = Vi[Fi[fi]]
         pts = np.einsum("ij,ijk->ik", w, tri)
         d, i, c = surf.distance(pts)
@@ -1001,6 +1011,12 @@ def _check(result, inner, surf, grid, n_samples, seed, *, inner_depth_mm=None, i
         }
         tm["checks_wall"] = time.perf_counter() - t0
     return rep
+
+
+def _face_cross(V, F):
+    """(V1 - V0) x (V2 - V0) of each face, (M, 3) float: twice the area times the unit normal."""
+    a = V[F[:, 0]]
+    return cross(V[F[:, 1]] - a, V[F[:, 2]] - a)
 
 
 def _double_areas(V, F, *, chunk=1 << 20):
@@ -1038,7 +1054,7 @@ def _sorted_pairs(*parts):
     return np.unique(np.sort(rows, axis=1), axis=0)
 
 
-def _self_intersections(V, F, surf, split, g, part_depth, part_edges):
+def _self_intersections(V, F, surf, split, g, part_depth, part_edges, part_cross):
     """Every intersecting face pair of the result mesh (V, F), exactly; returns (pairs (K, 2), method).
 
     By cells (:func:`_pairs_by_cells`) when the result is laid out as :func:`hollow` makes it on grid ``g``
@@ -1054,7 +1070,7 @@ def _self_intersections(V, F, surf, split, g, part_depth, part_edges):
     if regular and g is not None:
         layout = _grid_layout(split[0], split[1], g)
         if layout is not None:
-            return _pairs_by_cells(split[0], split[1], layout, surf, part_depth, g), "cells"
+            return _pairs_by_cells(split[0], split[1], layout, surf, part_depth, g, part_cross), "cells"
     _, pairs, _ = igl.predicates.find_self_intersections(V, F)
     return _sorted_pairs(pairs), "whole mesh"
 
@@ -1111,7 +1127,7 @@ def _grid_layout(Vp, Fp, g):
     return axis, node, lows
 
 
-def _pairs_by_cells(Vp, Fp, layout, surf, part_depth, g):
+def _pairs_by_cells(Vp, Fp, layout, surf, part_depth, g, part_cross=None):
     """The intersecting face pairs of outer surface + inner part, with the inner part on the grid.
 
     Exact by these facts (see the module docstring): each inner face lies in its cell's closed box; faces
@@ -1140,7 +1156,7 @@ def _pairs_by_cells(Vp, Fp, layout, surf, part_depth, g):
             found.append(np.column_stack([p[:, 0], nf + near[p[:, 1]]]))
     # inner faces of one cell, pair by pair (a cell holds a few: one polygon of marching cubes, fanned)
     dims = np.asarray(g.dims, dtype=np.int64)
-    unsure = _same_cell_pairs(Vp, Fp, cell, dims, g.cell_mm)
+    unsure = _same_cell_pairs(Vp, Fp, cell, dims, g.cell_mm, part_cross)
     if len(unsure):  # libigl's exact test on the faces of the few pairs the filters leave open
         sub = np.unique(unsure)
         _, p, _ = igl.predicates.find_self_intersections(Vp, np.ascontiguousarray(Fp[sub]))
@@ -1153,13 +1169,15 @@ def _pairs_by_cells(Vp, Fp, layout, surf, part_depth, g):
     return _sorted_pairs(*found)
 
 
-def _same_cell_pairs(Vp, Fp, cell, dims, h):
+def _same_cell_pairs(Vp, Fp, cell, dims, h, face_cross=None):
     """The pairs among the faces of each cell that libigl's test must look at, (J, 2) int64.
 
-    The inner part is regular (see :func:`_self_intersections`).  Two faces with a common edge lie in two
-    planes, meeting only on that edge, when the one's third corner lies off the other's plane; two faces with
-    one or no common vertex are apart (beyond that vertex) when the other's remaining corners lie strictly on
-    one side of one's plane.  A pair settled only by less than ``_CELL_TEST_MARGIN`` cells is left open.
+    The inner part is regular (see :func:`_self_intersections`).  A pair is settled (it meets at most in its
+    common vertex or edge) by a plane with one face on one side and the other's remaining corners strictly on
+    the other: the plane of one face, or, for faces (nearly) in one plane, the plane through an edge of one
+    face square to it (see :func:`_apart_by_edge_planes`).  A pair settled only by less than
+    ``_CELL_TEST_MARGIN`` cells is left open.  ``face_cross`` (M, 3) are the faces' :func:`_face_cross`,
+    when known.
     """
     cid = _lin(cell, dims - 1)
     order = np.argsort(cid, kind="stable")  # ascending face ids within a cell
@@ -1178,36 +1196,69 @@ def _same_cell_pairs(Vp, Fp, cell, dims, h):
     if not f1s:
         return np.zeros((0, 2), np.int64)
     f1, f2 = np.concatenate(f1s), np.concatenate(f2s)
+    del f1s, f2s, order, cs
     margin = _CELL_TEST_MARGIN * h
-    A, B = Fp[f1], Fp[f2]
-    # the plane of each face: a unit normal and a point (float: the margin is far above its rounding)
-    a0 = Vp[Fp[:, 0]]
-    n = cross(Vp[Fp[:, 1]] - a0, Vp[Fp[:, 2]] - a0)
+    # the plane of each face: unit normal n and offset n . corner (float: the margin is far above rounding)
+    n = _face_cross(Vp, Fp) if face_cross is None else face_cross.copy()
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), NORM_FLOOR)
+    offset = np.einsum("ij,ij->i", n, Vp[Fp[:, 0]])
     same = np.zeros(len(f1), bool)  # the same three corners (a face and its reverse): always open
     open_ = np.ones(len(f1), bool)
     todo = np.arange(len(f1))
-    for first in (True, False):  # B's corners against A's plane, then A's against B's where still open
-        P, Q = (A[todo], B[todo]) if first else (B[todo], A[todo])
-        fp = f1[todo] if first else f2[todo]
-        shared = (Q[:, :, None] == P[:, None, :]).any(axis=2)  # Q's corners that are P's
-        if first:
-            same = shared.all(axis=1)
+    for first in (True, False):  # f2's corners against f1's plane, then f1's against f2's where still open
+        fp, fq = (f1[todo], f2[todo]) if first else (f2[todo], f1[todo])
+        P, Q = Fp[fp], Fp[fq]
+        nf, of = n[fp], offset[fp]
         pos = np.ones(len(todo), bool)
         neg = np.ones(len(todo), bool)
+        n_shared = np.zeros(len(todo), np.int8)
         for k in range(3):
-            dist = np.einsum("ij,ij->i", n[fp], Vp[Q[:, k]] - a0[fp])
-            pos &= shared[:, k] | (dist > margin)
-            neg &= shared[:, k] | (dist < -margin)
+            shared = (Q[:, k] == P[:, 0]) | (Q[:, k] == P[:, 1]) | (Q[:, k] == P[:, 2])
+            n_shared += shared
+            dist = np.einsum("ij,ij->i", nf, Vp[Q[:, k]]) - of
+            pos &= shared | (dist > margin)
+            neg &= shared | (dist < -margin)
         # the other face's remaining corners all clear of this one's plane, on one side: they meet at most in
         # their common vertex or edge
         settled = pos | neg
         if first:
+            same = n_shared == 3
             settled &= ~same
+        open_[todo[settled]] = False
+        todo = todo[~settled]
+    # (nearly) coplanar pairs: an edge plane of either face
+    for fp, fq in ((f1, f2), (f2, f1)):
+        if not len(todo):
+            break
+        settled = _apart_by_edge_planes(Vp, Fp[fp[todo]], Fp[fq[todo]], n[fp[todo]], margin) & ~same[todo]
         open_[todo[settled]] = False
         todo = todo[~settled]
     open_[same] = True
     return np.column_stack([f1[open_], f2[open_]])
+
+
+def _apart_by_edge_planes(Vp, P, Q, n, margin):
+    """Whether some plane through an edge of face P, square to P (unit normal n), has P's third corner on one
+    side and Q's other corners more than ``margin`` (mm) on the other; P, Q (K, 3) int, n (K, 3) float.
+
+    Q's corners on that edge lie in the plane and do not count; a corner Q shares with P's third corner is on
+    P's side, so that plane does not separate.  Such a plane leaves P and Q meeting at most on the edge.
+    """
+    apart = np.zeros(len(P), bool)
+    for i in range(3):
+        a, b, c = P[:, i], P[:, (i + 1) % 3], P[:, (i + 2) % 3]
+        pa = Vp[a]
+        m = cross(n, Vp[b] - pa)
+        m /= np.maximum(np.linalg.norm(m, axis=1, keepdims=True), NORM_FLOOR)
+        side = np.sign(np.einsum("ij,ij->i", m, Vp[c] - pa))  # P's third corner
+        ok = side != 0
+        for k in range(3):
+            q = Q[:, k]
+            on_edge = (q == a) | (q == b)
+            dist = np.einsum("ij,ij->i", m, Vp[q] - pa) * side
+            ok &= on_edge | ((q != c) & (dist < -margin))
+        apart |= ok
+    return apart
 
 
 def _crossing_chords(Fp, axis, node, cell, dims):
