@@ -211,8 +211,15 @@ class WallSurface:
         """
         return self._tree.squared_distance(self.V, self.F, points)
 
-    def distance(self, points):
+    def distance(self, points, *, signed_from_mm=0.0):
         """Signed distance (negative inside), closest face and closest point, mm, for (N, 3) points.
+
+        Parameters
+        ----------
+        points : (N, 3) float, mm
+        signed_from_mm : float, mm
+            The sign is found only where |d| is at least this; nearer points get -|d| (for callers that
+            decide those by |d| alone).
 
         Returns
         -------
@@ -225,6 +232,13 @@ class WallSurface:
         if len(points) == 0:
             return np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 3))
         sq, i, c = self._closest(points)
+        d = -np.sqrt(sq)
+        far = np.flatnonzero(-d >= signed_from_mm) if signed_from_mm > 0 else slice(None)
+        d[far] *= -self._signs(points[far], i[far], c[far])
+        return d, i, c
+
+    def _signs(self, points, i, c):
+        """-1 inside, +1 outside, (N,), from the pseudonormal at the closest points c (N, 3) on faces i."""
         tri = self.V[self.F[i]]
         bary = _barycentric(c, tri[:, 0], tri[:, 1], tri[:, 2])
         # feature of the closest point: face interior, an edge (one zero coordinate) or a corner (two)
@@ -237,8 +251,7 @@ class WallSurface:
         v = nz >= 2
         if v.any():
             n[v] = self._vn[self.F[i[v], np.argmax(bary[v], axis=1)]]
-        sign = np.where(np.einsum("ij,ij->i", points - c, n) < 0, -1.0, 1.0)
-        return sign * np.sqrt(sq), i, c
+        return np.where(np.einsum("ij,ij->i", points - c, n) < 0, -1.0, 1.0)
 
     def inside_distance(self, points):
         """Signed distance of points known to lie inside (so d = -|d|), without the sign test; as
@@ -605,9 +618,12 @@ def _band(surf, g):
             d = np.empty(len(todo))
             face = np.empty(len(todo), np.int64)
             close = np.empty((len(todo), 3))
-            for sel, query in ((deep, surf.inside_distance), (~deep, surf.distance)):
-                if sel.any():
-                    d[sel], face[sel], close[sel] = query(pts[sel])
+            if deep.any():
+                d[deep], face[deep], close[deep] = surf.inside_distance(pts[deep])
+            if not deep.all():
+                # nearer than t_min - delta - r a block is positive whatever its sign (d - r >= -|d| - r):
+                # the sign is looked for only beyond
+                d[~deep], face[~deep], close[~deep] = surf.distance(pts[~deep], signed_from_mm=-band_hi - r)
             lo_b = np.full(len(todo), band_lo)
             hi_b = np.full(len(todo), band_hi)
             if local_t is not None and b <= _LOCAL_MAX_BLOCK:

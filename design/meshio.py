@@ -472,6 +472,13 @@ def write_mesh(path, vertices, faces, *, file_type=None) -> None:
         packed.tofile(f)
 
 
+def _scaled(mesh, scale_to):
+    """The mesh rescaled uniformly (about the origin) so its longest side is ``scale_to`` mm, and the factor."""
+    V = np.asarray(mesh.vertices, dtype=float)
+    scale = float(scale_to) / float(np.ptp(V, axis=0).max())
+    return trimesh.Trimesh(V * scale, mesh.faces, process=False), scale
+
+
 def load_mesh(path, *, scale_to=None, repair=False, max_triangles=DEFAULT_MAX_TRIANGLES):
     """Load a mesh file, check it, optionally repair it, and rescale it.
 
@@ -541,7 +548,15 @@ def load_mesh(path, *, scale_to=None, repair=False, max_triangles=DEFAULT_MAX_TR
     if suffix == ".stl":
         mesh, n = _merge_exact(mesh)
         report["stl_corners_joined"] = int(n)
-    problems = inspect_mesh(mesh)
+    if scale_to is not None and not scale_to > 0:
+        raise MeshError(f"--scale-to must be > 0 mm, got {scale_to}")
+    V0 = np.asarray(mesh.vertices)
+    scalable = scale_to is not None and len(mesh.faces) and np.all(np.isfinite(V0)) and np.ptp(V0, axis=0).max() > 0
+    # the checks look at the mesh as it is used, so scaled first: then the hollowing's own test of the same
+    # outer surface finds the self-intersection test remembered (self_intersection_pairs); repairs still
+    # work in the file's units, as they always did
+    work, scale = _scaled(mesh, scale_to) if scalable else (mesh, 1.0)
+    problems = inspect_mesh(work)
     report["problems"] = problems
     report["repairs"] = []
     if problems:
@@ -550,16 +565,12 @@ def load_mesh(path, *, scale_to=None, repair=False, max_triangles=DEFAULT_MAX_TR
                             + ("" if repair else "; pass --repair to repair it"), problems)
         mesh, done = repair_mesh(mesh, problems)
         report["repairs"] = done
-        after = inspect_mesh(mesh)
+        work, scale = _scaled(mesh, scale_to) if scale_to is not None else (mesh, 1.0)
+        after = inspect_mesh(work)
         if after:
             raise MeshError(f"{path}: still bad after repair ({'; '.join(done)}): {_describe(after)}", after)
         log.warning("%s repaired: %s", path, "; ".join(done))
-    scale = 1.0
-    if scale_to is not None:
-        if scale_to <= 0:
-            raise MeshError(f"--scale-to must be > 0 mm, got {scale_to}")
-        scale = float(scale_to) / float(mesh.extents.max())
-        mesh = trimesh.Trimesh(mesh.vertices * scale, mesh.faces, process=False)
+    mesh = work
     V = np.asarray(mesh.vertices)
     report.update(scale=scale, vertices=int(len(V)), faces=int(len(mesh.faces)),
                   extents_mm=np.ptp(V, axis=0).tolist(), volume_mm3=volume(V, mesh.faces))
