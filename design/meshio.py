@@ -67,7 +67,8 @@ class EdgeTable:
     Attributes
     ----------
     order : (3M,) int64
-        Directed edge ids sorted by undirected edge (ties by direction: low -> high first).
+        Directed edge ids sorted by undirected edge (ties by direction: low -> high first; in no particular
+        order beyond that).
     starts : (E,) int64
         Where each undirected edge's run starts in ``order``.
     counts : (E,) int64
@@ -136,7 +137,7 @@ def edge_table(faces) -> EdgeTable:
         raise MeshError(f"too many vertices for the edge table ({n})")
     # (lo, hi, backward) in one key; lo * n + hi < 2^60 for n <= 2^30
     key = (lo * n + hi) * 2 + (a > b)
-    order = np.argsort(key, kind="stable")
+    order = np.argsort(key)  # no need for a stable sort: nothing below depends on the order within a run
     ks = key[order] >> 1
     new = np.ones(len(ks), bool)
     new[1:] = ks[1:] != ks[:-1]
