@@ -17,8 +17,9 @@ How it stays fast and exact:
    sign change of d_s, and its sign is known for every node in it; near the wall the global range is
    replaced by the range of t over the surface close by, so a varying field gets a band as thin as its
    local variation.  Only the cells around the remaining nodes are ever touched.  Distances come from one
-   AABB tree built once, with pseudonormal signs computed here; blocks under a block that lies wholly
-   inside need no sign test.
+   AABB tree built once (libigl answers each batch on all cores), with pseudonormal signs computed here;
+   blocks under a block that lies wholly inside need no sign test, and a block that its parent's closest
+   surface point already proves positive needs no query at all.
 2. **Sparse marching cubes** (``igl.marching_cubes`` with explicit cube corners) over those cells only; its
    edge map E2V gives each output vertex's grid edge, so no edge is ever guessed from coordinates.
 3. **Bracketing root-finding** (Illinois regula falsi, a bisection-safe false position) of the exact d_s on
@@ -26,18 +27,21 @@ How it stays fast and exact:
 4. The outer surface plus the inner surface (oriented to face the void) form one closed mesh; the result is
    checked (watertight, exact self-intersections, achieved wall against the target field).
 
-How the checks stay exact and cheap (:func:`_check`):
+How the checks stay exact and cheap (:func:`_check`); they give the verdicts and pair counts of the
+whole-mesh tests (trimesh's watertightness, libigl's self-intersections) at a fraction of their cost:
 
-* Watertightness and winding from one sort of integer edge keys (:func:`design.meshio.edge_table`).
-* Self-intersections by cells.  Every inner vertex lies strictly inside its own grid edge (checked with exact
-  float comparisons against the grid's node coordinates), so every inner triangle lies in the closed box of
-  one grid cell.  Triangles in cells that share no point cannot meet; triangles in two cells that share a
-  grid face meet only in that face, where each one's trace is the hull of its vertices there: the exact test
-  is whether two traces (chords of the square with ends inside its edges) cross.  Triangles of one cell are
-  tested exactly (``igl.predicates``: orient3d for a quad's two halves, libigl's own test otherwise), the
-  outer surface by libigl's test, and outer against inner only for inner triangles not proven inside by a
-  vertex deeper than the triangle's size (d is 1-Lipschitz).  A mesh that is not laid out this way (edited
-  after hollowing, another grid) gets libigl's test over the whole mesh, as before.
+* Watertightness, winding and components from one sort of integer edge keys (:func:`design.meshio.edge_table`).
+* Self-intersections by cells (:func:`_pairs_by_cells`).  Every inner vertex lies inside its own grid edge
+  (exact float comparisons against the grid's node coordinates), so every inner triangle lies in the closed
+  box of one grid cell.  Triangles in cells that share no point cannot meet; in cells that share a grid edge
+  or corner, only in a common vertex; in cells that share a grid face, only in that face, where each one's
+  trace is its edge lying there (a chord of the square) or a vertex, and two chords with four distinct ends
+  cross exactly when both join opposite sides.  Triangles of one cell are settled by a plane that separates
+  them with a margin (one's plane, or for nearly coplanar ones a plane through an edge square to it), else
+  by libigl's test on them; the outer surface by libigl's test (remembered from loading the same mesh);
+  outer against inner only for inner triangles not proven inside by a vertex deeper than their cell's
+  diagonal (d is 1-Lipschitz).  A result not laid out this way (edited after hollowing, another grid, an
+  edge in three faces or used twice one way) gets libigl's test over the whole mesh, as before.
 * The thinnest wall over every inner vertex: ``hollow`` knows d there exactly from the root-finding (each
   vertex is the last point evaluated), :func:`check_hollow` computes it again.
 """
@@ -114,6 +118,9 @@ class HollowResult:
     report : dict
         Checks and timings (JSON-ready): ``watertight``, ``self_intersections``, ``volume_material_mm3``,
         ``wall_error`` (median/p95/max in mm and grid cells), ``thin_wall``, ``timings_s`` per stage, grid.
+
+    A result pickles as its arrays and report (for process pools and Dask workers): the inner shell, the
+    tail of the mesh, is not sent twice, and trimesh's caches are not sent at all.
     """
 
     mesh: trimesh.Trimesh
@@ -443,7 +450,8 @@ def hollow(mesh, thickness, *, grid=256, min_wall_cells=2.0, thin_wall="refuse",
     thin_wall : {"refuse", "warn"}
         What to do with such walls: raise :class:`HollowError`, or hollow and report them.
     check : bool
-        Run the output checks (exact self-intersections, achieved wall); costs about as much as hollowing.
+        Run the output checks (watertight, exact self-intersections, achieved wall); about a quarter of
+        the hollowing's time (``timings_s``: ``checks`` and its ``checks_*`` parts).
     root_tol_cells : float
         The edge root-finding stops when the bracket, or the estimated distance to the root, is under this
         many cells (edges are one cell long).
