@@ -237,15 +237,56 @@ def section_thickness(model: ThicknessModel, sections: SectionSamples, skel, tar
     return sections.diameter_mm, M, t, [str(w.message) for w in caught]
 
 
-def colour_map(t_mm, *, lo=None, hi=None):
-    """RGBA uint8 colours, blue (thin) to red (thick), for a per-vertex field in mm."""
-    from matplotlib import colormaps
+#: The "jet" colour map's breakpoints (x, value) per channel: the published definition matplotlib's jet uses,
+#: so the field PLY's colours match the studio's legend and matplotlib plots without importing matplotlib on
+#: the hollowing path (0.25 s of every ``bendlab hollow``).
+_JET = {"red": ((0.0, 0.0), (0.35, 0.0), (0.66, 1.0), (0.89, 1.0), (1.0, 0.5)),
+        "green": ((0.0, 0.0), (0.125, 0.0), (0.375, 1.0), (0.64, 1.0), (0.91, 0.0), (1.0, 0.0)),
+        "blue": ((0.0, 0.5), (0.11, 1.0), (0.34, 1.0), (0.65, 0.0), (1.0, 0.0))}
+_JET_N = 256
 
+
+def _jet_table() -> np.ndarray:
+    """(256, 4) float RGBA: each channel linear between its breakpoints, sampled at i / 255.
+
+    Computed on the scale of table indices, (i - x0) / (x1 - x0) * (y1 - y0) + y0 with x in 0..255, as
+    matplotlib builds its tables, so that every entry is the same double (``tests/design/test_field.py``).
+    """
+    n1 = _JET_N - 1
+    xi = n1 * np.linspace(0.0, 1.0, _JET_N)
+    lut = np.ones((_JET_N, 4))
+    for c, name in enumerate(("red", "green", "blue")):
+        xp, yp = (np.array(v, dtype=float) for v in zip(*_JET[name]))
+        xp = xp * n1
+        k = np.searchsorted(xp, xi[1:-1])
+        frac = (xi[1:-1] - xp[k - 1]) / (xp[k] - xp[k - 1])
+        lut[:, c] = np.clip(np.concatenate([[yp[0]], frac * (yp[k] - yp[k - 1]) + yp[k - 1], [yp[-1]]]), 0, 1)
+    return lut
+
+
+_JET_LUT = _jet_table()
+
+
+def colour_map(t_mm, *, lo=None, hi=None):
+    """RGBA uint8 colours, blue (thin) to red (thick), for a per-vertex field in mm (the jet colour map).
+
+    Parameters
+    ----------
+    t_mm : (n,) float, mm
+    lo, hi : float, optional, mm
+        The field's values mapped to the ends (default: its min and max).
+
+    Returns
+    -------
+    (n, 4) uint8
+    """
     t = np.asarray(t_mm, float)
     lo = t.min() if lo is None else lo
     hi = t.max() if hi is None else hi
     x = (t - lo) / (hi - lo) if hi > lo else np.full(len(t), 0.5)
-    return (colormaps["jet"](np.clip(x, 0, 1)) * 255).astype(np.uint8)
+    # a value in [0, 1] picks table entry floor(x * 256), 1.0 the last one
+    idx = np.clip((np.clip(x, 0, 1) * _JET_N).astype(int), 0, _JET_N - 1)
+    return (_JET_LUT[idx] * 255).astype(np.uint8)
 
 
 _PLY_VERTEX = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("red", "u1"), ("green", "u1"), ("blue", "u1"),

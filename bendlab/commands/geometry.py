@@ -321,16 +321,15 @@ def _json_default(o):
 def _write_hollowed(ctx: dict, value: dict, *, report) -> dict:
     """Write one hollowed mesh, its field PLY and report (each beside its name, then renamed)."""
     import numpy as np
-    import trimesh
 
     from design.field import write_field_ply
+    from design.meshio import write_mesh
 
     m, t, out = ctx["mesh"], ctx["thickness"], Path(ctx["out"])
-    hol = trimesh.Trimesh(value["vertices"], value["faces"], process=False)
     ftype = out.suffix.lstrip(".").lower() or "stl"
     tmp = out.with_name(f".{out.name}.part")
     try:
-        hol.export(str(tmp), file_type=ftype)
+        write_mesh(tmp, value["vertices"], value["faces"], file_type=ftype)
         tmp.replace(out)
     finally:
         tmp.unlink(missing_ok=True)

@@ -117,3 +117,24 @@ def test_hand_and_lizard_bend_one_limb_and_hollow_clean(name, repair):
     rep = res.report
     assert rep["watertight"] and rep["self_intersections"] == 0 and rep["degenerate_faces"] == 0
     assert rep["inner_volume_mm3"] < 0 and rep["wall_error"]["median_cells"] < 0.1
+
+
+def test_the_field_colours_are_matplotlibs_jet_without_importing_it():
+    """design.field's own jet table equals matplotlib's to the bit, and so do the colours it gives."""
+    import subprocess
+    import sys
+
+    import numpy as np
+    from matplotlib import colormaps
+
+    from design.field import _JET_LUT, colour_map
+
+    jet = colormaps["jet"]
+    np.testing.assert_array_equal(jet(np.arange(256)), _JET_LUT)  # integer input: the table entries
+    rng = np.random.default_rng(0)
+    t = np.concatenate([rng.uniform(1.0, 6.0, 50_000), np.linspace(1.0, 6.0, 2049)])
+    x = (t - t.min()) / (t.max() - t.min())
+    np.testing.assert_array_equal(colour_map(t), (jet(x) * 255).astype(np.uint8))
+    np.testing.assert_array_equal(colour_map(np.full(3, 2.0)), (jet(np.full(3, 0.5)) * 255).astype(np.uint8))
+    code = "import sys, design.field, numpy; design.field.colour_map(numpy.ones(3)); print('matplotlib' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "False"
