@@ -21,7 +21,9 @@ def test_drop_rate_five_percent_still_completes():
 
 @pytest.mark.parametrize("name", ["rig-sim.toml", "rig-sim-serial.toml"])
 def test_force_dead_aborts_safely_and_keeps_the_record(name):
-    with open_rig(sim_config("sim.faults.force_dead_after_s=2", name=name)) as s:
+    # 5 s (0.5 s of wall time at the default time scale): a connect slower than 2 s would meet the sensor
+    # already dead, before the test starts; the test itself takes longer, so the death still comes in it
+    with open_rig(sim_config("sim.faults.force_dead_after_s=5", name=name)) as s:
         tube = mechanics.Tube.uniform(10.0, 2.0)
         r = run_bend_test(s, tube)
         assert s.sim.axis.motor_mm == pytest.approx(0.0, abs=1e-3)  # retracted
