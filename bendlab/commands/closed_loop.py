@@ -202,6 +202,9 @@ def verify_cmd(
         fail("give --design design.json (for every photo) or --designs DIR (a design-tube --out-dir)")
     if calibration is None and mm_per_px is None:
         fail("give the scale: --calibration cal.json (from camera calibrate) or --mm-per-px S")
+    if designs is not None and not any(designs.glob("*/design.json")):
+        fail(f"--designs {designs}: no NAME/design.json in it; give the folder `bendlab design-tube --targets "
+             "... --out-dir` wrote")
     single = len(photos) == 1
     try:
         cal = None
