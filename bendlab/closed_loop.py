@@ -88,24 +88,20 @@ def write_tube_files(design, model, *, model_ref: dict, out, mesh, hollowing: di
     The writing half of :func:`write_tube_design`, for a batch whose hollowing ran elsewhere; the files are
     the same.  Each file is written beside its final name and renamed, so none is ever half-written.
     """
+    from dataset.atomic import atomic_path, write_text_atomic
+    from design.meshio import write_mesh
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    _atomic(out / "tube.stl", lambda tmp: mesh.export(str(tmp), file_type="stl"))
+    with atomic_path(out / "tube.stl") as tmp:
+        write_mesh(tmp, mesh.vertices, mesh.faces, file_type="stl")
     doc = design.to_json_dict()
     doc["model"] = dict(model_ref) | {"method": getattr(model, "method", "?")}
     doc["mesh"] = {"path": "tube.stl", "hollowing": hollowing}
-    _atomic(out / "design.json", lambda tmp: tmp.write_text(json.dumps(doc, indent=1, default=float)))
-    _atomic(out / "thickness.png", lambda tmp: plot_tube_design(design, tmp))
+    write_text_atomic(out / "design.json", json.dumps(doc, indent=1, default=float))
+    with atomic_path(out / "thickness.png") as tmp:
+        plot_tube_design(design, tmp)
     return doc
-
-
-def _atomic(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.part")
-    try:
-        write(tmp)
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def plot_tube_design(des, path) -> None:

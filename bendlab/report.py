@@ -42,14 +42,12 @@ True
 from __future__ import annotations
 
 import base64
-import contextlib
 import html
 import io
 import json
 import logging
 import math
 import os
-import tempfile
 import warnings
 from collections import Counter
 from dataclasses import dataclass, field
@@ -1040,21 +1038,6 @@ def _failures_html(numbers: dict) -> str:
     return "".join(parts) + "</section>"
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
 def write_report_with_numbers(campaign_path, out_dir, *, model_path=None, model=None, comparison=None, tubes=None,
                               title=None, progress: Progress | None = None) -> tuple[Path, dict]:
     """:func:`write_report`, also returning the numbers it shows (:func:`report_numbers`'s dict)."""
@@ -1106,7 +1089,9 @@ def write_report_with_numbers(campaign_path, out_dir, *, model_path=None, model=
            "\n</body></html>\n")
     out.mkdir(parents=True, exist_ok=True)
     target_path = out / REPORT_NAME
-    _write_atomic(target_path, doc)
+    from dataset.atomic import write_text_atomic
+
+    write_text_atomic(target_path, doc)
     return target_path, numbers
 
 

@@ -69,9 +69,14 @@ class Outcomes(list):
 def run_on(executor: Optional[str], config: Optional[Path], jobs, *, on_done, early=(), quiet: bool = False,
            spinner: str | None = None) -> Outcomes:
     """Open the executor the options name and :func:`run_jobs` on it (``spinner``: a status line instead of
-    per-job lines, for a one-input command)."""
+    per-job lines, for a one-input command).  With every input refused before the batch, no executor is
+    opened (a cluster is not contacted for nothing)."""
+    if not jobs:
+        out = run_jobs(jobs, None, on_done=on_done, early=early, quiet=quiet)
+        out.executor = "nothing (every input was refused before the batch)"
+        return out
     with seam_for(executor, config, len(jobs), quiet=quiet or spinner is not None) as seam:
-        if spinner is not None and jobs:
+        if spinner is not None:
             from rich.console import Console
 
             with Console(stderr=True).status(spinner):

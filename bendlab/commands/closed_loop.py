@@ -121,7 +121,9 @@ def design_tube_cmd(
                                               "reachable": oc.written["doc"]["reachable"]} if oc.written else {})
                         for oc in outcomes]}
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "batch.json").write_text(json.dumps(summary, indent=1, default=str))
+    from dataset.atomic import write_text_atomic
+
+    write_text_atomic(out_dir / "batch.json", json.dumps(summary, indent=1, default=str))
     if json_out:
         print_json(summary)
     else:

@@ -309,9 +309,9 @@ def _hollow_ok(rep: dict) -> bool:
 
 
 def _write_json_atomic(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.part")
-    tmp.write_text(json.dumps(obj, indent=1, default=_json_default))
-    tmp.replace(path)
+    from dataset.atomic import write_text_atomic
+
+    write_text_atomic(path, json.dumps(obj, indent=1, default=_json_default))
 
 
 def _json_default(o):
@@ -322,25 +322,17 @@ def _write_hollowed(ctx: dict, value: dict, *, report) -> dict:
     """Write one hollowed mesh, its field PLY and report (each beside its name, then renamed)."""
     import numpy as np
 
+    from dataset.atomic import atomic_path
     from design.field import write_field_ply
     from design.meshio import write_mesh
 
     m, t, out = ctx["mesh"], ctx["thickness"], Path(ctx["out"])
-    ftype = out.suffix.lstrip(".").lower() or "stl"
-    tmp = out.with_name(f".{out.name}.part")
-    try:
-        write_mesh(tmp, value["vertices"], value["faces"], file_type=ftype)
-        tmp.replace(out)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_path(out) as tmp:
+        write_mesh(tmp, value["vertices"], value["faces"], file_type=out.suffix.lstrip(".").lower() or "stl")
     t_vert = np.full(len(m.vertices), t) if np.ndim(t) == 0 else np.asarray(t)
     field_path = out.with_suffix(".field.ply")
-    tmp = field_path.with_name(f".{field_path.name}.part")
-    try:
+    with atomic_path(field_path) as tmp:
         write_field_ply(tmp, m, t_vert)
-        tmp.replace(field_path)
-    finally:
-        tmp.unlink(missing_ok=True)
     if report is not None:
         _picture(report, m, t_vert, f"wall thickness, {Path(ctx['source']).name}")
     rep = {"mesh": ctx["mesh_report"], "out": str(out), "field_ply": str(field_path), **value["report"]}

@@ -16,6 +16,7 @@ from bendlab.batch import Job, run_batch
 from bendlab.cli import app
 from bendlab.executors import ExecutorConfig, open_executor, parse_address, resolve_config
 from confkit import ConfigError
+from dataset.atomic import TEMP_PREFIX
 from tests.dask_cluster import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -161,6 +162,12 @@ def test_a_bad_mesh_in_a_batch_is_reported_and_the_others_are_written(tmp_path):
     arm = states[f"{MESHES / 'armadillo_5k.obj'} (0.5 mm)"]
     assert arm[0] == "failed" and "under 2 grid cells" in arm[1]
     assert f"FAILED {bad} (3 mm)" in r.output and "1 done, 2 failed" in r.output
+    # every input refused: no executor is opened, so an unreachable cluster is not even contacted
+    bad2 = tmp_path / "empty.stl"
+    bad2.write_bytes(b"")
+    r = runner.invoke(app, ["hollow", str(bad), str(bad2), "--thickness", "3", "--out-dir", str(tmp_path / "none"),
+                            "--executor", f"dask://127.0.0.1:{free_port()}"])
+    assert r.exit_code == 1 and "2 jobs: 0 done, 2 failed" in r.output and "running on" not in r.output, r.output
 
 
 def test_batch_arguments_are_checked_before_anything_runs(tmp_path):
@@ -200,7 +207,7 @@ def test_ctrl_c_cancels_what_has_not_started_and_keeps_what_finished(tmp_path):
         stem = f"hand_10k-t{float(j['name'].split('(')[1].split()[0]):g}mm"
         have = {n for n in files if n.startswith(stem + ".")}
         assert have == ({stem + s for s in (".stl", ".field.ply", ".report.json")} if j["state"] == "done" else set())
-    assert not [n for n in os.listdir(out) if n.endswith(".part")]
+    assert not [n for n in os.listdir(out) if n.startswith(TEMP_PREFIX)]
 
 
 def test_the_studio_hollow_job_goes_through_the_seam(tmp_path):

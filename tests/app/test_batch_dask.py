@@ -14,6 +14,7 @@ from bendlab.batch import Job, run_batch
 from bendlab.cli import app
 from bendlab.executors import open_executor
 from tests.app.test_batch import MESHES, ROOT, hollow_batch, outputs, square
+from dataset.atomic import TEMP_PREFIX
 from tests.dask_cluster import LoopbackCluster
 
 runner = CliRunner()
@@ -108,7 +109,7 @@ def test_a_worker_killed_mid_batch_loses_nothing(tmp_path):
     files, summary = outputs(out)
     assert [j["state"] for j in summary["jobs"]] == ["done"] * 4
     assert len({j["where"] for j in summary["jobs"]}) == 1  # all four, the killed one's too, by the survivor
-    assert len(files) == 12 and not [n for n in os.listdir(out) if n.endswith(".part")]
+    assert len(files) == 12 and not [n for n in os.listdir(out) if n.startswith(TEMP_PREFIX)]
     # and what the rerun wrote is what one process writes
     r = runner.invoke(app, ["hollow", meshes[0], "--thickness", "2.0", "--scale-to", "120", "--grid", "192",
                             "--out", str(tmp_path / "one.stl")])
