@@ -1085,8 +1085,6 @@ def _self_intersections(V, F, surf, split, g, part_depth, part_edges, part_cross
     and its inner part is regular (three distinct corners per face, no edge in more than two faces, every
     shared edge used once each way: ``part_edges`` tells), else libigl's exact test over the whole mesh.
     """
-    import igl.predicates
-
     regular = split is not None and len(split[1]) and part_edges.winding_consistent and part_edges.counts.max() <= 2
     if regular:
         Fp = split[1]
@@ -1095,8 +1093,7 @@ def _self_intersections(V, F, surf, split, g, part_depth, part_edges, part_cross
         layout = _grid_layout(split[0], split[1], g)
         if layout is not None:
             return _pairs_by_cells(split[0], split[1], layout, surf, part_depth, g, part_cross), "cells"
-    _, pairs, _ = igl.predicates.find_self_intersections(V, F)
-    return _sorted_pairs(pairs), "whole mesh"
+    return self_intersection_pairs(V, F), "whole mesh"
 
 
 def _grid_layout(Vp, Fp, g):

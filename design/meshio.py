@@ -473,6 +473,15 @@ def write_mesh(path, vertices, faces, *, file_type=None) -> None:
         packed.tofile(f)
 
 
+def _scaled_if_possible(mesh, scale_to):
+    """``_scaled`` where the mesh has faces and a finite, non-zero extent; else (mesh, 1.0) unchanged, so that
+    the checks report what is wrong with it (empty, non-finite, flat) instead of a division failing."""
+    V = np.asarray(mesh.vertices)
+    if scale_to is None or not len(mesh.faces) or not np.all(np.isfinite(V)) or not np.ptp(V, axis=0).max() > 0:
+        return mesh, 1.0
+    return _scaled(mesh, scale_to)
+
+
 def _scaled(mesh, scale_to):
     """The mesh rescaled uniformly (about the origin) so its longest side is ``scale_to`` mm, and the factor."""
     V = np.asarray(mesh.vertices, dtype=float)
@@ -551,12 +560,10 @@ def load_mesh(path, *, scale_to=None, repair=False, max_triangles=DEFAULT_MAX_TR
         report["stl_corners_joined"] = int(n)
     if scale_to is not None and not scale_to > 0:
         raise MeshError(f"--scale-to must be > 0 mm, got {scale_to}")
-    V0 = np.asarray(mesh.vertices)
-    scalable = scale_to is not None and len(mesh.faces) and np.all(np.isfinite(V0)) and np.ptp(V0, axis=0).max() > 0
     # the checks look at the mesh as it is used, so scaled first: then the hollowing's own test of the same
     # outer surface finds the self-intersection test remembered (self_intersection_pairs); repairs still
     # work in the file's units, as they always did
-    work, scale = _scaled(mesh, scale_to) if scalable else (mesh, 1.0)
+    work, scale = _scaled_if_possible(mesh, scale_to)
     problems = inspect_mesh(work)
     report["problems"] = problems
     report["repairs"] = []
@@ -566,7 +573,7 @@ def load_mesh(path, *, scale_to=None, repair=False, max_triangles=DEFAULT_MAX_TR
                             + ("" if repair else "; pass --repair to repair it"), problems)
         mesh, done = repair_mesh(mesh, problems)
         report["repairs"] = done
-        work, scale = _scaled(mesh, scale_to) if scale_to is not None else (mesh, 1.0)
+        work, scale = _scaled_if_possible(mesh, scale_to)  # a repair may leave nothing to scale
         after = inspect_mesh(work)
         if after:
             raise MeshError(f"{path}: still bad after repair ({'; '.join(done)}): {_describe(after)}", after)

@@ -486,7 +486,7 @@ class InverseTable:
         t = mechanics.thickness_for_second_moment(d, np.exp(log_i))
         if bounds is not None:
             lo, hi = bounds
-            t = np.clip(np.where(np.isnan(t), hi, t), lo, hi)
+            t = clip_to_bounds(t, lo, hi)
             t = np.where(log_i < np.log(mechanics.second_moment_mm4(d, lo)) - self._LOG_TOL, 0.0, t)
             t = np.where(log_i > np.log(mechanics.second_moment_mm4(d, hi)) + self._LOG_TOL, np.nan, t)
         return t

@@ -81,6 +81,12 @@ def test_hollow_refusals(tmp_path):
     bad.write_text("not a mesh at all\n")
     r = _run("hollow", bad, "--thickness", 2, "--out", out)
     assert r.exit_code == 2 and "bad.stl" in r.output
+    # every triangle collapsed to one point: repair leaves nothing, said as such (not a failing division)
+    point = tmp_path / "point.stl"
+    facet = "facet normal 0 0 0\nouter loop\n" + "vertex 1 1 1\n" * 3 + "endloop\nendfacet\n"
+    point.write_text("solid p\n" + 2 * facet + "endsolid p\n")
+    r = _run("hollow", point, "--thickness", 2, "--scale-to", 120, "--repair", "--out", out)
+    assert r.exit_code == 2 and "still bad after repair" in r.output and "no triangles" in r.output, r.output
 
 
 def test_lizard_hollowed_after_a_reported_repair(tmp_path):
