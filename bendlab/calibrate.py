@@ -75,7 +75,7 @@ class Trained:
 
 def sha256_file(path) -> str:
     """sha256 (hex) of a file's bytes, read in blocks (the same hash a model file's provenance holds)."""
-    from design.models.campaign import file_sha256
+    from dataset.integrity import file_sha256  # the dataset layer's, without importing the models and pandas
 
     return file_sha256(path)
 

@@ -57,6 +57,7 @@ True
 from __future__ import annotations
 
 import json
+import math
 import os
 import secrets
 import threading
@@ -202,12 +203,13 @@ class ControlChannel:
 
 # -- the runner's side -----------------------------------------------------------------------------------------
 
-def _finite(x):
+def finite_or_none(x) -> float | None:
+    """``x`` as a float when it is a finite number, else None (JSON has no NaN; the page shows a gap)."""
     try:
         x = float(x)
     except (TypeError, ValueError):
         return None
-    return x if x == x and abs(x) != float("inf") else None
+    return x if math.isfinite(x) else None
 
 
 class LiveReporter:
@@ -344,8 +346,8 @@ class LiveReporter:
         now = time.monotonic()
         b = self._batch
         b["t"].append(round(now - self._t0, 4))
-        b["force_n"].append(_finite(force_n))
-        b["position_mm"].append(_finite(position_mm))
+        b["force_n"].append(finite_or_none(force_n))
+        b["position_mm"].append(finite_or_none(position_mm))
         b["phase"].append(phase)
         if now - self._last_flush >= BATCH_S:
             self._flush_points()
@@ -356,8 +358,8 @@ class LiveReporter:
         self._flush_points()
         self._write("sample_finished", test_id=entry.test_id, sample_id=entry.sample_id, attempt=entry.attempt,
                     status=entry.status, reason=entry.reason, interrupted=bool(entry.interrupted), done=done,
-                    force_n=_finite(entry.force_n), deflection_mm=_finite(entry.deflection_mm),
-                    phi_rad=_finite(entry.phi_rad), metric_per_mm=_finite(entry.metric_per_mm),
+                    force_n=finite_or_none(entry.force_n), deflection_mm=finite_or_none(entry.deflection_mm),
+                    phi_rad=finite_or_none(entry.phi_rad), metric_per_mm=finite_or_none(entry.metric_per_mm),
                     has_photo=entry.photo is not None or bool(entry.photo_info),
                     events=list((entry.notes or {}).get("events", []))[-LAST_EVENTS:], wall=time.time())
         self._poll(between_tests=True)

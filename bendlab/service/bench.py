@@ -46,7 +46,7 @@ from starlette.concurrency import run_in_threadpool
 
 from confkit import Strict
 from recordkit import json_safe
-from bendlab.live import ACTIONS, durations_s, live_path, read_live, request_control
+from bendlab.live import ACTIONS, durations_s, finite_or_none, live_path, read_live, request_control
 from bendlab.service.static import static_file
 
 log = logging.getLogger(__name__)
@@ -264,8 +264,8 @@ def bench_state(store, name: str) -> dict:
         samples.append({
             "sample_id": sid, "status": status, "in_plan": sid in plan, "attempts": len(tests),
             "failures": st["failures"],
-            "diameter_mm": _num(size.get("diameter_mm")), "thickness_mm": _num(size.get("thickness_mm")),
-            "metric_per_mm": _num(rep.metric_per_mm) if rep is not None and rep.status == "ok" else None,
+            "diameter_mm": finite_or_none(size.get("diameter_mm")), "thickness_mm": finite_or_none(size.get("thickness_mm")),
+            "metric_per_mm": finite_or_none(rep.metric_per_mm) if rep is not None and rep.status == "ok" else None,
             "reason": (skipped.get(sid) or (failed[-1].reason if failed else "")) if status != "ok" else "",
             "tests": [{"test_id": e.test_id, "status": e.status, "reason": e.reason, "interrupted": e.interrupted}
                       for e in tests]})
@@ -316,12 +316,6 @@ def bench_state(store, name: str) -> dict:
     })
 
 
-def _num(x):
-    try:
-        x = float(x)
-    except (TypeError, ValueError):
-        return None
-    return x if math.isfinite(x) else None
 
 
 # -- the event stream -----------------------------------------------------------------------------------------
