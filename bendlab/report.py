@@ -64,6 +64,9 @@ log = logging.getLogger(__name__)
 
 #: The report's file name inside ``out_dir``.
 REPORT_NAME = "report.html"
+#: A model trained at a tip force more than this fraction off the campaign's is for another load case (the
+#: rig holds its force within 1 %): the report says so beside its curves.
+FORCE_MATCH_FRAC = 0.01
 
 #: Photo thumbnails are at most this wide, px (never enlarged).
 THUMB_WIDTH_PX = 320
@@ -177,7 +180,7 @@ def _attach_model(inputs: _Inputs, model, model_path) -> None:
         inputs.model_notes.append(f"{where} was trained on another campaign file ({trained.get('path', '?')}, "
                                   f"sha256 {trained['sha256'][:12]}...), not this one")
     target = inputs.meta.get("force_target_n")
-    if target and abs(model.force_n / target - 1) > 0.01:
+    if target and abs(model.force_n / target - 1) > FORCE_MATCH_FRAC:
         inputs.model_notes.append(f"{where} was trained at a tip force of {model.force_n:g} N; this campaign "
                                   f"holds {target:g} N, so its curves are for another load case")
     inputs.model = model
