@@ -28,6 +28,15 @@ def elastica_tip_angle_rad(data: TrainingData, modulus_mpa: float) -> np.ndarray
     return mechanics.tip_angle_for_alpha(np.minimum(alpha, ALPHA_MAX))
 
 
+#: The modulus fit's numbers, shared with its lock-step leave-one-out (which must take the same steps):
+#: phi is floored at this (rad) so that alpha_for_tip_angle stays finite for a tube that did not bend,
+_PHI_FLOOR_RAD = 1e-9
+#: the search spans e0 * exp(+-2) around the small-angle start e0 (a factor 7.4 each way, MPa),
+_LOG_E_HALF_WIDTH = 2.0
+#: and stops at this width in log E (1e-10 relative in E: far below what 45 tubes resolve).
+_LOG_E_XATOL = 1e-10
+
+
 def fit_elastica_modulus_mpa(data: TrainingData) -> float:
     """Least-squares effective modulus (MPa) of the elastica in the measured tip angles.
 
@@ -35,14 +44,14 @@ def fit_elastica_modulus_mpa(data: TrainingData) -> float:
     constant absolute error; that weighs the soft, well-resolved tubes most, as maximum likelihood should.
     """
     i = mechanics.second_moment_mm4(data.diameter_mm, data.thickness_mm)
-    alpha = mechanics.alpha_for_tip_angle(np.clip(data.phi_rad, 1e-9, mechanics.elastica.PHI_MAX))
+    alpha = mechanics.alpha_for_tip_angle(np.clip(data.phi_rad, _PHI_FLOOR_RAD, mechanics.elastica.PHI_MAX))
     e0 = float(np.median(data.force_n * data.free_length_mm**2 / (alpha * i)))
 
     def cost(log_e):
         return float(np.sum((elastica_tip_angle_rad(data, np.exp(log_e)) - data.phi_rad) ** 2))
 
-    res = minimize_scalar(cost, bounds=(np.log(e0) - 2.0, np.log(e0) + 2.0), method="bounded",
-                          options={"xatol": 1e-10})
+    res = minimize_scalar(cost, bounds=(np.log(e0) - _LOG_E_HALF_WIDTH, np.log(e0) + _LOG_E_HALF_WIDTH),
+                          method="bounded", options={"xatol": _LOG_E_XATOL})
     return float(np.exp(res.x))
 
 
@@ -152,7 +161,7 @@ def _loo_moduli_mpa(data):
     d, t, f, free, phi = (a[keep] for a in (data.diameter_mm, data.thickness_mm, data.force_n,
                                              data.free_length_mm, data.phi_rad))
     i = mechanics.second_moment_mm4(d, t)
-    alpha = mechanics.alpha_for_tip_angle(np.clip(phi, 1e-9, mechanics.elastica.PHI_MAX))
+    alpha = mechanics.alpha_for_tip_angle(np.clip(phi, _PHI_FLOOR_RAD, mechanics.elastica.PHI_MAX))
     e0 = np.array([float(np.median(row)) for row in f * free**2 / (alpha * i)])
     load = f * free**2
 
@@ -161,7 +170,8 @@ def _loo_moduli_mpa(data):
         angle = mechanics.tip_angle_for_alpha(np.minimum(alpha, ALPHA_MAX))
         return np.sum((angle - phi[which]) ** 2, axis=1)
 
-    return np.exp(_bounded_minimum_many(cost, np.log(e0) - 2.0, np.log(e0) + 2.0, xatol=1e-10))
+    return np.exp(_bounded_minimum_many(cost, np.log(e0) - _LOG_E_HALF_WIDTH, np.log(e0) + _LOG_E_HALF_WIDTH,
+                                        xatol=_LOG_E_XATOL))
 
 
 class _OneModulusModel(ThicknessModel):
