@@ -249,6 +249,6 @@ def _dask(config: ExecutorConfig, address: str):
         # pure=False: two equal jobs (the same mesh twice) are two jobs, and no argument is hashed
         ex = client.get_executor(pure=False)
         yield Seam(ex, "dask", max(1, threads),
-                   f"the Dask cluster at {address} ({len(theirs)} workers, {threads} threads)", client)
+                   f"the Dask cluster at {address} ({len(theirs)} worker{'s' * (len(theirs) != 1)}, {threads} threads)", client)
     finally:
         client.close()

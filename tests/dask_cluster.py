@@ -30,8 +30,11 @@ class LoopbackCluster:
     the nanny would start a new one).
     """
 
-    def __init__(self, n_workers: int = 2, *, nanny: bool = True, log_dir: Path | None = None, tls=None):
+    def __init__(self, n_workers: int = 2, *, nanny: bool = True, log_dir: Path | None = None, tls=None,
+                 nthreads: int = 1):
         self.n_workers = n_workers
+        #: threads per worker process: 1 as docs/scale.md advises, more as a lab may start them anyway
+        self.nthreads = nthreads
         self.nanny = nanny
         self.port = free_port()
         #: (ca_file, cert_file, key_file): every party speaks TLS with these (docs/scale.md)
@@ -61,7 +64,7 @@ class LoopbackCluster:
         return self
 
     def start_worker(self, name: str) -> None:
-        args = ["worker", self.address, "--nthreads", "1", "--nworkers", "1", "--name", name, "--no-dashboard",
+        args = ["worker", self.address, "--nthreads", str(self.nthreads), "--nworkers", "1", "--name", name, "--no-dashboard",
                 "--memory-limit", "0"]
         if not self.nanny:
             args.append("--no-nanny")

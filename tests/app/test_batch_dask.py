@@ -61,6 +61,19 @@ def test_hollow_batch_on_the_cluster_equals_the_local_run(cluster, tmp_path):
     assert len({j["where"] for j in s_dask["jobs"]}) >= 1 and s_dask["executor"].startswith("the Dask cluster")
 
 
+def test_a_worker_of_several_threads_gives_the_same_meshes(tmp_path):
+    # docs/scale.md advises one thread per worker; a lab may start `dask worker --nthreads 2` anyway, and then
+    # two hollowings run at once in one process (libigl, trimesh and numpy side by side): the same bytes
+    with LoopbackCluster(1, nthreads=2, log_dir=tmp_path) as c:
+        r = hollow_batch(tmp_path / "threads", f"dask://127.0.0.1:{c.port}")
+    assert r.exit_code == 0, r.output
+    assert "(1 worker, 2 threads)" in r.output
+    r = hollow_batch(tmp_path / "serial", "local:1")
+    assert r.exit_code == 0, r.output
+    s_threads, _ = _same_outputs(tmp_path / "threads", tmp_path / "serial")
+    assert len({j["where"] for j in s_threads["jobs"]}) == 1  # all in the one worker process
+
+
 def test_models_compare_through_the_cluster_equals_the_local_run(cluster, tmp_path):
     from design.models import simulate_campaign
 
