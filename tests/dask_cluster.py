@@ -31,10 +31,12 @@ class LoopbackCluster:
     """
 
     def __init__(self, n_workers: int = 2, *, nanny: bool = True, log_dir: Path | None = None, tls=None,
-                 nthreads: int = 1):
+                 nthreads: int = 1, extra_path: Path | None = None):
         self.n_workers = n_workers
         #: threads per worker process: 1 as docs/scale.md advises, more as a lab may start them anyway
         self.nthreads = nthreads
+        #: a folder put first on the workers' (and scheduler's) PYTHONPATH, e.g. with a sitecustomize.py
+        self.extra_path = extra_path
         self.nanny = nanny
         self.port = free_port()
         #: (ca_file, cert_file, key_file): every party speaks TLS with these (docs/scale.md)
@@ -48,7 +50,8 @@ class LoopbackCluster:
         out = subprocess.DEVNULL
         if self.log_dir is not None:
             out = open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115 - closed with the process
-        env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        path = [str(p) for p in (self.extra_path, ROOT) if p is not None]
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([*path, os.environ.get("PYTHONPATH", "")]))
         # own process group: a test's Ctrl-C to a CLI never reaches the cluster
         return subprocess.Popen([sys.executable, "-m", "dask", *args], cwd=ROOT, env=env, stdout=out,
                                 stderr=subprocess.STDOUT, start_new_session=True)

@@ -74,6 +74,18 @@ def test_a_worker_of_several_threads_gives_the_same_meshes(tmp_path):
     assert len({j["where"] for j in s_threads["jobs"]}) == 1  # all in the one worker process
 
 
+def test_workers_of_another_bendlab_version_are_refused(tmp_path):
+    # a lab PC left on an old install: its results would not be this version's, so nothing is sent to it
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text("import recordkit\nrecordkit.software_version = lambda: 'bendlab 0.0.1'\n")
+    with LoopbackCluster(1, extra_path=site, log_dir=tmp_path) as c:
+        r = hollow_batch(tmp_path / "out", f"dask://127.0.0.1:{c.port}")
+    assert r.exit_code == 2, r.output
+    assert "run other software than this process" in r.output and "bendlab 0.0.1" in r.output
+    assert "Install the same bendlab on every worker" in r.output and not (tmp_path / "out" / "batch.json").exists()
+
+
 def test_models_compare_through_the_cluster_equals_the_local_run(cluster, tmp_path):
     from design.models import simulate_campaign
 
